@@ -1,0 +1,10 @@
+# Any folder of label maps: <root>/images/<id>.nii.gz|.nii|.mhd|.nrrd, optional <root>/split.json.
+# python train.py data=folder data.root=/path/to/dataset
+kind: folder
+root: ???
+labels: {FB: 1, FC: 2, TB: 3, TCM: 4, TCL: 5}   # OAIZIB-CM
+test_fraction: 0.3
+seed: 0
+split_tibial_cartilage: null
+knee_side: right
+max_subjects: null

@@ -1,0 +1,2 @@
+name: fpfh
+params: {}

@@ -1,0 +1,2 @@
+name: FB
+structures: [FB]

@@ -1,0 +1,2 @@
+name: FC
+structures: [FC]

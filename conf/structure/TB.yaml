@@ -1,0 +1,2 @@
+name: TB
+structures: [TB]

@@ -1,0 +1,2 @@
+name: TCL
+structures: [TCL]

@@ -1,0 +1,2 @@
+name: TCM
+structures: [TCM]

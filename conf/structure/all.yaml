@@ -1,0 +1,2 @@
+name: all
+structures: [FB, TB, FC, TCM, TCL]

@@ -1,0 +1,29 @@
+# kneefm entry point: python train.py method=<icp|fm_procrustes|fm_optimization|fmnet> structure=<FB|TB|FC|TCM|TCL|all>
+defaults:
+  - data: phantom
+  - structure: FC
+  - method: icp
+  - descriptor: shot
+  - trainer: cpu
+  - logger: tensorboard
+  - callbacks: default
+  - paths: default
+  - hydra: default
+  - _self_
+  - experiment: null
+
+task_name: ${method.name}_${structure.name}
+seed: 0
+# template subject for the point maps: "auto" = the training subject closest to the population median
+template: auto
+# number of parallel workers for shape preparation
+n_jobs: 2
+# meshing and spectrum of every shape
+shape:
+  target_faces: 8000
+  smooth_sigma_mm: 0.5
+  k: 35
+# reuse a cached registration (same data, method, template, shapes, seed) instead of recomputing it
+reuse_registration: true
+# metric returned to a Hydra sweeper
+optimized_metric: test/error_mean_mm

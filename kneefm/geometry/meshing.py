@@ -1,0 +1,159 @@
+"""Binary mask -> closed triangle surface in world millimetres.
+
+Pipeline (the paper's Section 3 "Mesh Generation"):
+
+1. optional light Gaussian smoothing of the 0/1 mask (``smooth_sigma_mm``; reduces the voxel
+   staircase that would otherwise dominate curvature-based descriptors),
+2. marching cubes at level 0.5 on the zero-padded mask, in voxel indices,
+3. vertices to world mm through the full 4x4 affine (``nibabel.affines.apply_affine``; any
+   rotation, shear or anisotropic spacing), faces flipped when the affine reverses handedness,
+4. merge close vertices, keep the largest connected component,
+5. quadric edge-collapse decimation (Open3D) to ``target_faces`` (default 8000, ~4K vertices),
+6. clean-up and a manifold / watertight check.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from kneefm.errors import KneeFMError
+from kneefm.geometry.mesh_ops import signed_volume, vertex_components
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MeshingParams:
+    """Parameters of :func:`mask_to_mesh` (also the cache key of the shape pipeline)."""
+
+    target_faces: int = 8000
+    smooth_sigma_mm: float = 0.5
+    merge_tol_mm: float = 1e-4
+    require_watertight: bool = False
+
+
+def largest_component(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected component with the most faces; drop unreferenced vertices."""
+    n_comp, labels = vertex_components(len(verts), faces)
+    if n_comp > 1:
+        face_label = labels[faces[:, 0]]
+        keep = np.bincount(face_label).argmax()
+        faces = faces[face_label == keep]
+    used = np.unique(faces)
+    remap = -np.ones(len(verts), dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return verts[used], remap[faces]
+
+
+def _o3d_mesh(verts: np.ndarray, faces: np.ndarray):
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(verts, np.float64)),
+                                     o3d.utility.Vector3iVector(np.asarray(faces, np.int32)))
+    return mesh
+
+
+def _cleanup(mesh, merge_tol: float):
+    mesh = mesh.merge_close_vertices(merge_tol)
+    mesh.remove_duplicated_vertices()
+    mesh.remove_duplicated_triangles()
+    mesh.remove_degenerate_triangles()
+    mesh.remove_non_manifold_edges()
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def mesh_quality(verts: np.ndarray, faces: np.ndarray) -> dict[str, bool | int]:
+    """Manifold / watertight flags (Open3D) and the number of components."""
+    mesh = _o3d_mesh(verts, faces)
+    return {
+        "edge_manifold": bool(mesh.is_edge_manifold(allow_boundary_edges=False)),
+        "vertex_manifold": bool(mesh.is_vertex_manifold()),
+        "watertight": bool(mesh.is_watertight()),
+        "self_intersecting": bool(mesh.is_self_intersecting()),
+        "n_components": int(vertex_components(len(verts), faces)[0]),
+    }
+
+
+def decimate(verts: np.ndarray, faces: np.ndarray, target_faces: int,
+             merge_tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric edge-collapse decimation to about ``target_faces`` faces, then clean-up."""
+    mesh = _o3d_mesh(verts, faces)
+    if len(faces) > target_faces:
+        mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=int(target_faces))
+    mesh = _cleanup(mesh, merge_tol)
+    return np.asarray(mesh.vertices).copy(), np.asarray(mesh.triangles).astype(np.int64)
+
+
+def crop_to_mask(mask: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]:
+    """Crop a mask to its bounding box plus ``margin`` voxels; returns the crop and its offset (3,)."""
+    nz = np.nonzero(mask.any(axis=(1, 2)))[0], np.nonzero(mask.any(axis=(0, 2)))[0], np.nonzero(mask.any(axis=(0, 1)))[0]
+    lo = np.array([max(a[0] - margin, 0) for a in nz])
+    hi = np.array([min(a[-1] + margin + 1, d) for a, d in zip(nz, mask.shape)])
+    return mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo.astype(np.float64)
+
+
+def marching_cubes_world(mask: np.ndarray, affine: np.ndarray, smooth_sigma_mm: float = 0.0
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes of a binary mask; vertices in world mm, faces oriented outward.
+
+    Shapes: mask (X, Y, Z) bool, affine (4, 4) -> verts (n, 3), faces (f, 3).
+    """
+    from nibabel.affines import apply_affine
+    from scipy.ndimage import gaussian_filter
+    from skimage.measure import marching_cubes
+
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    mask, offset = crop_to_mask(mask, margin=2 + int(np.ceil(3 * smooth_sigma_mm / spacing.min())))
+    field = np.pad(mask.astype(np.float32), 2)
+    level = 0.5
+    if smooth_sigma_mm > 0:
+        field = gaussian_filter(field, sigma=smooth_sigma_mm / spacing, mode="constant")
+        if field.max() <= level:  # a structure thinner than the blur: fall back to the raw mask
+            field = np.pad(mask.astype(np.float32), 2)
+    verts_idx, faces, _, _ = marching_cubes(field, level=level)
+    verts = apply_affine(affine, verts_idx - 2.0 + offset)
+    faces = faces.astype(np.int64)
+    if signed_volume(verts, faces) < 0:
+        faces = faces[:, ::-1].copy()
+    return verts, faces
+
+
+def mask_to_mesh(mask: np.ndarray, affine: np.ndarray, params: MeshingParams | None = None, *,
+                 path: str | None = None, structure: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Closed surface mesh of a binary mask, in world mm (see the module docstring).
+
+    Raises :class:`KneeFMError` (naming ``path`` and ``structure``) for an empty mask, a mask
+    too small to mesh, or an unusable affine. Warns when the result is not watertight (or
+    raises if ``params.require_watertight``).
+
+    Shapes: mask (X, Y, Z) -> verts (n, 3) float64 mm, faces (f, 3) int64.
+    """
+    params = params or MeshingParams()
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 3:
+        raise KneeFMError(f"expected a 3-D mask, got shape {mask.shape}", path=path, structure=structure)
+    affine = np.asarray(affine, dtype=np.float64)
+    if affine.shape != (4, 4) or not np.all(np.isfinite(affine)) or abs(np.linalg.det(affine[:3, :3])) < 1e-12:
+        raise KneeFMError("the image affine is missing, singular or not finite", path=path, structure=structure)
+    n_vox = int(mask.sum())
+    if n_vox == 0:
+        raise KneeFMError("the structure's label is absent (empty mask)", path=path, structure=structure)
+    if n_vox < 27:
+        raise KneeFMError(f"the mask has only {n_vox} voxels: too small to mesh", path=path, structure=structure)
+    verts, faces = marching_cubes_world(mask, affine, params.smooth_sigma_mm)
+    verts, faces = largest_component(verts, faces)
+    verts, faces = decimate(verts, faces, params.target_faces, params.merge_tol_mm)
+    verts, faces = largest_component(verts, faces)
+    if len(faces) < 20:
+        raise KneeFMError(f"meshing left only {len(faces)} faces", path=path, structure=structure)
+    quality = mesh_quality(verts, faces)
+    if not (quality["watertight"] and quality["vertex_manifold"]):
+        msg = f"mesh is not a closed manifold after decimation ({quality})"
+        if params.require_watertight:
+            raise KneeFMError(msg, path=path, structure=structure)
+        log.warning("%s%s: %s", f"{path} " if path else "", structure or "", msg)
+    return verts, faces

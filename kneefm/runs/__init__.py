@@ -1,0 +1,1 @@
+"""The Lightning / Hydra layer: datasets from configs, the correspondence run, its outputs."""
