@@ -1,0 +1,156 @@
+"""The correspondence run as a LightningModule: map the template to every subject in ``test``.
+
+Every method (classical or learned) goes through this one module, so its outputs and its
+TensorBoard tags are identical across methods:
+
+- ``registered.npz`` and ``metrics.json`` in the run directory (DESIGN.md contract),
+- scalars ``test/<S>/error_mean_mm``, ``test/<S>/error_median_mm``, ``test/<S>/error_p90_mm``,
+  ``test/<S>/geo_error_norm``, ``test/<S>/time_per_pair_s`` per structure ``S`` and the same
+  without ``<S>`` averaged over structures (errors only where ground truth exists, i.e. on
+  the phantom),
+- images ``correspondence/<S>`` (template and a subject coloured by corresponding position)
+  and ``fmap/<S>`` (the functional map C of that pair, where the method has one).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import pytorch_lightning as pl
+
+from kneefm.evaluation.correspondence_error import correspondence_errors
+from kneefm.runs.figures import correspondence_figure, matrix_figure
+from kneefm.runs.outputs import registered_arrays, write_metrics, write_registered
+
+log = logging.getLogger(__name__)
+
+
+class CorrespondenceModule(pl.LightningModule):
+    """Map template -> subject for each test batch (one subject id), then write the outputs.
+
+    ``matcher`` has ``match(template, subject, template_desc, subject_desc) -> MatchResult``
+    (``t2s[i]`` = subject vertex matched to template vertex ``i``). ``ground_truth`` (or
+    ``None``) has ``map_points(points, src_id, dst_id)``. ``cached`` is a previously written
+    ``registered.npz`` (as a dict) to reuse instead of matching again.
+    """
+
+    def __init__(self, matcher, method_name: str, output_dir: str | Path, ground_truth=None,
+                 cached: dict | None = None, figure_subject: str | None = None):
+        super().__init__()
+        self.matcher = matcher
+        self.method_name = method_name
+        self.output_dir = Path(output_dir)
+        self.ground_truth = ground_truth
+        self.cached = cached
+        self.figure_subject = figure_subject
+        self._points: dict[str, dict[str, np.ndarray]] = {}
+        self._errors: dict[str, list[dict]] = {}
+        self._times: dict[str, list[float]] = {}
+        self.metrics: dict = {}
+
+    # -- helpers ---------------------------------------------------------------------------
+    @property
+    def data(self):
+        return self.trainer.datamodule
+
+    def _match(self, structure: str, subject_id: str) -> tuple[np.ndarray, float, object]:
+        dm = self.data
+        template = dm.shapes[(dm.template_id, structure)]
+        subject = dm.shapes[(subject_id, structure)]
+        if subject_id == dm.template_id:
+            return template.verts.copy(), 0.0, None
+        if self.cached is not None:
+            row = list(self.cached["subject_ids"]).index(subject_id)
+            return np.asarray(self.cached[f"{structure}_points"][row], dtype=np.float64), float("nan"), None
+        desc_t = dm.descriptors.get((dm.template_id, structure))
+        desc_s = dm.descriptors.get((subject_id, structure))
+        start = time.perf_counter()
+        result = self.matcher.match(template, subject, desc_t, desc_s)
+        elapsed = time.perf_counter() - start
+        return subject.verts[result.t2s], elapsed, result
+
+    # -- Lightning hooks -------------------------------------------------------------------
+    def test_step(self, subject_id: str, batch_idx: int = 0):
+        dm = self.data
+        for structure in dm.structures:
+            points, elapsed, result = self._match(structure, subject_id)
+            self._points.setdefault(structure, {})[subject_id] = points
+            if subject_id == dm.template_id:
+                continue
+            if np.isfinite(elapsed):
+                self._times.setdefault(structure, []).append(elapsed)
+            if self.ground_truth is not None:
+                template = dm.shapes[(dm.template_id, structure)]
+                subject = dm.shapes[(subject_id, structure)]
+                true_points = self.ground_truth.map_points(template.verts, dm.template_id, subject_id)
+                self._errors.setdefault(structure, []).append(
+                    correspondence_errors(points, true_points, subject))
+            if subject_id == (self.figure_subject or self._default_figure_subject()):
+                self._log_figures(structure, subject_id, points, result)
+
+    def _default_figure_subject(self) -> str:
+        dm = self.data
+        return next(s for s in dm.subject_ids if s != dm.template_id)
+
+    def _log_figures(self, structure: str, subject_id: str, points: np.ndarray, result) -> None:
+        experiment = getattr(self.logger, "experiment", None)
+        if experiment is None or not hasattr(experiment, "add_image"):
+            return
+        dm = self.data
+        template = dm.shapes[(dm.template_id, structure)]
+        subject = dm.shapes[(subject_id, structure)]
+        img = correspondence_figure(template.verts, subject.verts, points,
+                                    title=f"{self.method_name} {structure}: {dm.template_id} -> {subject_id}")
+        experiment.add_image(f"correspondence/{structure}", img, 0, dataformats="HWC")
+        C = getattr(result, "C", None) if result is not None else None
+        if C is not None:
+            experiment.add_image(f"fmap/{structure}", matrix_figure(C, f"C {structure}"), 0, dataformats="HWC")
+
+    def on_test_epoch_end(self) -> None:
+        dm = self.data
+        ids = dm.subject_ids
+        splits = [dm.dataset.subject(i).split for i in ids]
+        faces = {s: dm.shapes[(dm.template_id, s)].faces for s in dm.structures}
+        points = {s: np.stack([self._points[s][i] for i in ids]) for s in dm.structures}
+        self.registered = registered_arrays(ids, splits, dm.template_id, faces, points)
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        write_registered(self.output_dir / "registered.npz", self.registered)
+        self.metrics = self._summarise()
+        write_metrics(self.output_dir / "metrics.json", self.metrics)
+        for key, value in _flatten(self.metrics).items():
+            if isinstance(value, (int, float)) and np.isfinite(value):
+                self.log(key, float(value))
+
+    def _summarise(self) -> dict:
+        from kneefm.evaluation.correspondence_error import summarise_errors
+
+        out: dict = {"method": self.method_name, "template_id": self.data.template_id, "test": {}}
+        per_structure = {}
+        for s in self.data.structures:
+            entry = {}
+            if self._errors.get(s):
+                entry.update(summarise_errors(self._errors[s]))
+            if self._times.get(s):
+                entry["time_per_pair_s"] = float(np.mean(self._times[s]))
+            per_structure[s] = entry
+            out["test"][s] = entry
+        keys = set().union(*[e.keys() for e in per_structure.values()]) if per_structure else set()
+        for k in sorted(keys):
+            vals = [e[k] for e in per_structure.values() if k in e and np.isscalar(e[k])]
+            if vals:
+                out["test"][k] = float(np.mean(vals))
+        return out
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    flat = {}
+    for k, v in d.items():
+        key = f"{prefix}/{k}" if prefix else str(k)
+        if isinstance(v, dict):
+            flat.update(_flatten(v, key))
+        else:
+            flat[key] = v
+    return flat

@@ -1,0 +1,84 @@
+"""LightningDataModule that prepares every subject's shapes (and descriptors) once, cached."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytorch_lightning as pl
+from torch.utils.data import DataLoader
+
+from kneefm.data.folder import LabelMapFolder
+from kneefm.geometry.pipeline import ShapeParams, prepare_shapes
+from kneefm.geometry.shape import Shape
+from kneefm.runs.template import choose_template
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DescriptorSpec:
+    """Which per-vertex descriptor to compute (``None`` name = none needed)."""
+
+    name: str | None = None
+    params: dict = field(default_factory=dict)
+
+
+class ShapeDataModule(pl.LightningDataModule):
+    """All shapes of the chosen structures for every subject, the template, and descriptors.
+
+    ``test_dataloader`` yields one subject id per batch: the correspondence run maps the
+    template to each subject in turn.
+    """
+
+    def __init__(self, dataset: LabelMapFolder, structures: tuple[str, ...], shape_params: ShapeParams,
+                 descriptor: DescriptorSpec | None = None, cache_dir: str | Path | None = None,
+                 n_jobs: int = 1, template: str = "auto"):
+        super().__init__()
+        self.dataset = dataset
+        self.structures = tuple(structures)
+        self.shape_params = shape_params
+        self.descriptor = descriptor or DescriptorSpec()
+        self.cache_dir = cache_dir
+        self.n_jobs = n_jobs
+        self.requested_template = template
+        self.shapes: dict[tuple[str, str], Shape] = {}
+        self.descriptors: dict[tuple[str, str], np.ndarray] = {}
+        self.template_id: str | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.shapes:
+            return
+        self.template_id = choose_template(self.dataset, self.requested_template)
+        log.info("template subject: %s", self.template_id)
+        self.shapes = prepare_shapes(self.dataset, self.dataset.ids, self.structures, self.shape_params,
+                                     self.cache_dir, n_jobs=self.n_jobs)
+        if self.descriptor.name:
+            self.descriptors = compute_descriptors(self.shapes, self.descriptor, self.cache_dir, self.n_jobs)
+
+    @property
+    def subject_ids(self) -> list[str]:
+        return self.dataset.ids
+
+    def test_dataloader(self) -> DataLoader:
+        return DataLoader(self.subject_ids, batch_size=None, shuffle=False, collate_fn=lambda x: x)
+
+
+def compute_descriptors(shapes: dict[tuple[str, str], Shape], spec: DescriptorSpec,
+                        cache_dir: str | Path | None, n_jobs: int = 1) -> dict[tuple[str, str], np.ndarray]:
+    """Descriptors of every shape, cached on disk, in parallel."""
+    from joblib import Parallel, delayed
+
+    from kneefm.descriptors import compute_descriptor
+    from kneefm.progress import progress
+
+    cache = Path(cache_dir) / "descriptors" if cache_dir else None
+    keys = list(shapes)
+    if n_jobs == 1:
+        results = (compute_descriptor(spec.name, shapes[k], cache_dir=cache, **spec.params) for k in keys)
+    else:
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(
+            delayed(compute_descriptor)(spec.name, shapes[k], cache_dir=cache, **spec.params) for k in keys)
+    return dict(zip(keys, progress(results, f"descriptors {spec.name}", total=len(keys))))
