@@ -1,0 +1,97 @@
+"""Euclidean radius neighbourhoods of mesh vertices, and the support radius of local descriptors.
+
+The vertices of a shape are both the feature points and the support points of the local
+descriptors (SHOT, FPFH): the support of vertex ``i`` is every *other* vertex ``j`` with
+``0 < ||v_j - v_i|| <= R``. Coincident vertices (distance 0) carry no direction and are left out.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from kneefm.errors import KneeFMError
+from kneefm.geometry.shape import Shape
+
+#: default support radius as a fraction of sqrt(surface area) (DESIGN.md: 5–10 %)
+DEFAULT_RADIUS_REL = 0.06
+
+
+def support_radius(shape: Shape, radius: float | None = None, radius_rel: float | None = None) -> float:
+    """The support radius ``R`` in mm: ``radius`` if given, else ``radius_rel * sqrt(area)``.
+
+    ``radius_rel`` defaults to :data:`DEFAULT_RADIUS_REL`. Giving both is an error.
+    """
+    if radius is not None and radius_rel is not None:
+        raise ValueError(f"give either radius (mm) or radius_rel (fraction of sqrt(area)), not both: "
+                         f"radius={radius}, radius_rel={radius_rel}")
+    if radius is not None:
+        r = float(radius)
+    else:
+        rel = DEFAULT_RADIUS_REL if radius_rel is None else float(radius_rel)
+        if not np.isfinite(rel) or rel <= 0:
+            raise ValueError(f"radius_rel must be a positive number, got {radius_rel}")
+        r = rel * np.sqrt(shape.area)
+    if not np.isfinite(r) or r <= 0:
+        raise ValueError(f"the support radius must be a positive number of mm, got {r} "
+                         f"(radius={radius}, radius_rel={radius_rel}, area={shape.area})")
+    return r
+
+
+def radius_neighbours(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """All ordered pairs ``(i, j)``, ``i != j``, with ``0 < ||p_j - p_i|| <= radius``, as CSR arrays.
+
+    Shapes:
+        points: (n, 3) -> indptr (n + 1,) int64, indices (m,) int64; the neighbours of point
+        ``i`` are ``indices[indptr[i]:indptr[i + 1]]`` (in ascending index order).
+    """
+    n = points.shape[0]
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray").astype(np.int64)
+    if len(pairs):
+        d = np.linalg.norm(points[pairs[:, 1]] - points[pairs[:, 0]], axis=1)
+        pairs = pairs[d > 1e-12 * radius]
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    order = np.lexsort((cols, rows))
+    rows, cols = rows[order], cols[order]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return indptr, cols
+
+
+def check_support(counts: np.ndarray, min_neighbors: int, radius: float, descriptor: str,
+                  shape: Shape) -> np.ndarray:
+    """Flag vertices whose support has fewer than ``min_neighbors`` points.
+
+    Warns once (with the count) when some are flagged; raises :class:`KneeFMError` when more than
+    half of the vertices are, since then the radius is too small for the mesh's resolution.
+
+    Shapes:
+        counts: (n,) neighbours per vertex -> (n,) bool, True where the support is too small.
+    """
+    sparse = counts < min_neighbors
+    n_sparse = int(sparse.sum())
+    if n_sparse == 0:
+        return sparse
+    median_edge = _median_edge_length(shape)
+    if n_sparse > 0.5 * len(counts):
+        raise KneeFMError(
+            f"{descriptor}: {n_sparse} of {len(counts)} vertices have fewer than {min_neighbors} neighbours "
+            f"within the support radius {radius:.4g} mm; the radius is too small for this mesh's resolution "
+            f"(median edge length {median_edge:.4g} mm); use a larger radius / radius_rel",
+            subject=shape.subject_id or None, structure=shape.structure or None)
+    warnings.warn(
+        f"{descriptor}: {n_sparse} of {len(counts)} vertices have fewer than {min_neighbors} neighbours within "
+        f"the support radius {radius:.4g} mm (median edge length {median_edge:.4g} mm); their descriptor "
+        "is set to zero", RuntimeWarning, stacklevel=3)
+    return sparse
+
+
+def _median_edge_length(shape: Shape) -> float:
+    f = shape.faces
+    if len(f) == 0:
+        return float("nan")
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return float(np.median(np.linalg.norm(shape.verts[e[:, 0]] - shape.verts[e[:, 1]], axis=1)))
