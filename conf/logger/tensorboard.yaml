@@ -3,5 +3,5 @@
 _target_: pytorch_lightning.loggers.TensorBoardLogger
 save_dir: ${paths.log_dir}/tensorboard
 name: ${structure.name}
-version: ${method.name}_${now:%Y%m%d-%H%M%S}_${hydra:job.num}
+version: ${method.name}_${now:%Y%m%d-%H%M%S-%f}
 default_hp_metric: false

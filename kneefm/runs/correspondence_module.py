@@ -4,10 +4,13 @@ Every method (classical or learned) goes through this one module, so its outputs
 TensorBoard tags are identical across methods:
 
 - ``registered.npz`` and ``metrics.json`` in the run directory (DESIGN.md contract),
-- scalars ``test/<S>/error_mean_mm``, ``test/<S>/error_median_mm``, ``test/<S>/error_p90_mm``,
-  ``test/<S>/geo_error_norm``, ``test/<S>/time_per_pair_s`` per structure ``S`` and the same
-  without ``<S>`` averaged over structures (errors only where ground truth exists, i.e. on
-  the phantom),
+- scalars ``test/<S>/error_mean_mm``, ``error_median_mm``, ``error_p90_mm`` (euclidean error
+  of every template vertex of every non-template subject, pooled), ``error_geodesic_mean``
+  (geodesic error / sqrt(area)), ``pck_<t>mm`` (fraction of vertices within t mm),
+  ``gt_fmap_floor_mean_mm`` (error of the map recovered from the ground-truth functional map
+  at the run's k: what no functional-map method can beat), ``time_per_pair_s``, per
+  structure ``S`` and averaged over structures without ``<S>`` (errors only where ground
+  truth exists, i.e. on the phantom),
 - images ``correspondence/<S>`` (template and a subject coloured by corresponding position)
   and ``fmap/<S>`` (the functional map C of that pair, where the method has one).
 """
@@ -21,11 +24,14 @@ from pathlib import Path
 import numpy as np
 import pytorch_lightning as pl
 
-from kneefm.evaluation.correspondence_error import correspondence_errors
+from kneefm.evaluation.correspondence_error import (correspondence_errors, gt_fmap_floor, pck_curve,
+                                                    summarise_errors)
 from kneefm.runs.figures import correspondence_figure, matrix_figure
 from kneefm.runs.outputs import registered_arrays, write_metrics, write_registered
 
 log = logging.getLogger(__name__)
+
+PCK_THRESHOLDS_MM = (0.5, 1.0, 2.0, 5.0, 10.0)
 
 
 class CorrespondenceModule(pl.LightningModule):
@@ -49,6 +55,8 @@ class CorrespondenceModule(pl.LightningModule):
         self._points: dict[str, dict[str, np.ndarray]] = {}
         self._errors: dict[str, list[dict]] = {}
         self._times: dict[str, list[float]] = {}
+        self._floors: dict[str, list[dict]] = {}
+        self.n_floor_subjects = 5
         self.metrics: dict = {}
 
     # -- helpers ---------------------------------------------------------------------------
@@ -57,37 +65,44 @@ class CorrespondenceModule(pl.LightningModule):
         return self.trainer.datamodule
 
     def _match(self, structure: str, subject_id: str) -> tuple[np.ndarray, float, object]:
+        """``t2s`` (n_T,), seconds taken (nan when reused from the cache), the MatchResult."""
         dm = self.data
         template = dm.shapes[(dm.template_id, structure)]
         subject = dm.shapes[(subject_id, structure)]
         if subject_id == dm.template_id:
-            return template.verts.copy(), 0.0, None
+            return np.arange(template.n_verts), 0.0, None
         if self.cached is not None:
+            from scipy.spatial import cKDTree
+
             row = list(self.cached["subject_ids"]).index(subject_id)
-            return np.asarray(self.cached[f"{structure}_points"][row], dtype=np.float64), float("nan"), None
+            landed = np.asarray(self.cached[f"{structure}_points"][row], dtype=np.float64)
+            return cKDTree(subject.verts).query(landed)[1], float("nan"), None
         desc_t = dm.descriptors.get((dm.template_id, structure))
         desc_s = dm.descriptors.get((subject_id, structure))
         start = time.perf_counter()
         result = self.matcher.match(template, subject, desc_t, desc_s)
         elapsed = time.perf_counter() - start
-        return subject.verts[result.t2s], elapsed, result
+        return np.asarray(result.t2s, dtype=np.int64), elapsed, result
 
     # -- Lightning hooks -------------------------------------------------------------------
     def test_step(self, subject_id: str, batch_idx: int = 0):
         dm = self.data
         for structure in dm.structures:
-            points, elapsed, result = self._match(structure, subject_id)
+            t2s, elapsed, result = self._match(structure, subject_id)
+            template = dm.shapes[(dm.template_id, structure)]
+            subject = dm.shapes[(subject_id, structure)]
+            points = subject.verts[t2s]
             self._points.setdefault(structure, {})[subject_id] = points
             if subject_id == dm.template_id:
                 continue
             if np.isfinite(elapsed):
                 self._times.setdefault(structure, []).append(elapsed)
             if self.ground_truth is not None:
-                template = dm.shapes[(dm.template_id, structure)]
-                subject = dm.shapes[(subject_id, structure)]
                 true_points = self.ground_truth.map_points(template.verts, dm.template_id, subject_id)
                 self._errors.setdefault(structure, []).append(
-                    correspondence_errors(points, true_points, subject))
+                    correspondence_errors(t2s, template, subject, true_points))
+                if len(self._floors.setdefault(structure, [])) < self.n_floor_subjects:
+                    self._floors[structure].append(gt_fmap_floor(template, subject, true_points, template.k))
             if subject_id == (self.figure_subject or self._default_figure_subject()):
                 self._log_figures(structure, subject_id, points, result)
 
@@ -119,20 +134,26 @@ class CorrespondenceModule(pl.LightningModule):
         self.output_dir.mkdir(parents=True, exist_ok=True)
         write_registered(self.output_dir / "registered.npz", self.registered)
         self.metrics = self._summarise()
+        self.metrics["subjects"] = {"n": len(ids), "n_test_pairs": len(ids) - 1}
         write_metrics(self.output_dir / "metrics.json", self.metrics)
         for key, value in _flatten(self.metrics).items():
             if isinstance(value, (int, float)) and np.isfinite(value):
                 self.log(key, float(value))
 
     def _summarise(self) -> dict:
-        from kneefm.evaluation.correspondence_error import summarise_errors
 
         out: dict = {"method": self.method_name, "template_id": self.data.template_id, "test": {}}
         per_structure = {}
         for s in self.data.structures:
             entry = {}
             if self._errors.get(s):
-                entry.update(summarise_errors(self._errors[s]))
+                pooled = {k: np.concatenate([e[k] for e in self._errors[s]]) for k in ("euclidean", "geodesic")}
+                entry.update({f"error_{k}": v for k, v in summarise_errors(pooled).items()})
+                for t, frac in zip(PCK_THRESHOLDS_MM, pck_curve(pooled["euclidean"], PCK_THRESHOLDS_MM)):
+                    entry[f"pck_{t:g}mm"] = float(frac)
+                entry["per_subject_error_mean_mm"] = [float(np.mean(e["euclidean"])) for e in self._errors[s]]
+            if self._floors.get(s):
+                entry["gt_fmap_floor_mean_mm"] = float(np.mean([f["mean_mm"] for f in self._floors[s]]))
             if self._times.get(s):
                 entry["time_per_pair_s"] = float(np.mean(self._times[s]))
             per_structure[s] = entry

@@ -1,0 +1,256 @@
+"""Template -> subject matchers behind one interface, and their registry.
+
+Every matcher answers ``match(template, subject, template_desc, subject_desc) -> MatchResult``
+with ``t2s[i]`` = subject vertex matched to template vertex ``i`` and, for functional-map methods,
+``C = C_{T->S}`` of shape ``(k_S, k_T)`` (``B ≈ C A``). Shapes may have different vertex counts.
+
+* ``icp``: robust rigid ICP (:mod:`~kneefm.correspondence.icp`), nearest vertices.
+* ``fm_procrustes``: Eq. (5) orthogonal Procrustes on descriptor coefficients, then refinement.
+* ``fm_optimization``: Eq. (6) on the Stiefel manifold from the Procrustes start, then refinement.
+  On the square orthogonal group the printed Dirichlet term is constant (see
+  :mod:`~kneefm.correspondence.fmap_solvers`), so this matcher adds the Laplacian-commutativity
+  term ``beta`` and can use a rectangular ``St(k + k_extra, k)`` where ``alpha`` acts.
+
+Functional-map matchers use the extrinsic orientation prior of
+:mod:`~kneefm.correspondence.orientation` by default (``orientation_prior="channels"``):
+rigid pre-alignment, then aligned coordinates / normals as extra descriptor channels and extra
+point-map coordinates. ``"select"`` instead fits with and without the channels and keeps the map
+of smaller extrinsic distortion; ``"none"`` is the purely intrinsic method of the paper.
+
+New matchers (e.g. FMNet) plug in with ``@register_matcher("name")`` on a :class:`Matcher`
+subclass whose constructor takes keyword parameters.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from kneefm.correspondence.fmap_solvers import descriptor_coefficients, procrustes_fmap, stiefel_fmap
+from kneefm.correspondence.icp import icp_pointmap
+from kneefm.correspondence.orientation import (aligned_geometry, extrinsic_channels, extrinsic_distortion,
+                                               rigid_prealign)
+from kneefm.correspondence.refine import REFINEMENTS, refine
+from kneefm.correspondence.validation import check_descriptors, check_spectrum
+from kneefm.errors import KneeFMError
+from kneefm.geometry.shape import Shape
+
+
+@dataclass
+class MatchResult:
+    """Template -> subject correspondence.
+
+    Shapes:
+        t2s: (n_T,) int64 indices of subject vertices; C: (k_S, k_T) functional map T -> S or None;
+        timings: seconds per stage; extras: method-specific (e.g. ``transform`` (4, 4) T -> S).
+    """
+
+    t2s: np.ndarray
+    C: np.ndarray | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    extras: dict = field(default_factory=dict)
+
+
+class Matcher:
+    """Base class: subclasses implement :meth:`_match`; :meth:`match` validates and times it."""
+
+    name = "matcher"
+    needs_descriptors = False
+
+    def match(self, template: Shape, subject: Shape, template_desc: np.ndarray | None = None,
+              subject_desc: np.ndarray | None = None) -> MatchResult:
+        """Match ``template`` -> ``subject``; descriptors are ``(n_T, q)`` and ``(n_S, q)``."""
+        t0 = time.perf_counter()
+        self.check_shapes(template, subject)
+        if self.needs_descriptors:
+            template_desc = check_descriptors(template_desc, template, "template descriptor")
+            subject_desc = check_descriptors(subject_desc, subject, "subject descriptor")
+            if template_desc.shape[1] != subject_desc.shape[1]:
+                raise KneeFMError(f"template and subject descriptors have {template_desc.shape[1]} and "
+                                  f"{subject_desc.shape[1]} channels; they must be the same descriptor")
+        result = self._match(template, subject, template_desc, subject_desc)
+        result.timings["total"] = time.perf_counter() - t0
+        return result
+
+    def check_shapes(self, template: Shape, subject: Shape) -> None:
+        """Refuse unusable shapes before anything else (e.g. spectra of disconnected meshes)."""
+
+    def _match(self, template, subject, template_desc, subject_desc) -> MatchResult:  # pragma: no cover
+        raise NotImplementedError
+
+
+MATCHERS: dict[str, type] = {}
+
+
+def register_matcher(name: str) -> Callable[[type], type]:
+    """Class decorator adding a :class:`Matcher` subclass to :data:`MATCHERS` under ``name``."""
+    def deco(cls: type) -> type:
+        if name in MATCHERS and MATCHERS[name] is not cls:
+            raise KneeFMError(f"matcher {name!r} is already registered by {MATCHERS[name].__name__}")
+        cls.name = name
+        MATCHERS[name] = cls
+        return cls
+    return deco
+
+
+def get_matcher(name: str, **params) -> Matcher:
+    """Instantiate the registered matcher ``name`` with keyword ``params``."""
+    if name not in MATCHERS:
+        raise KneeFMError(f"unknown matcher {name!r}; available: {sorted(MATCHERS)}")
+    try:
+        return MATCHERS[name](**params)
+    except TypeError as exc:
+        raise KneeFMError(f"bad parameters for matcher {name!r}: {exc}") from None
+
+
+@register_matcher("icp")
+class ICPMatcher(Matcher):
+    """Rigid ICP template -> subject; ``params`` go to :func:`~kneefm.correspondence.icp.rigid_icp`."""
+
+    def __init__(self, **icp_params):
+        self.icp_params = icp_params
+
+    def _match(self, template, subject, template_desc, subject_desc) -> MatchResult:
+        t0 = time.perf_counter()
+        t2s, res = icp_pointmap(template, subject, **self.icp_params)
+        return MatchResult(t2s=t2s, C=None, timings={"icp": time.perf_counter() - t0},
+                           extras={"transform": res.transform, "icp_score": res.score,
+                                   "icp_candidate": res.candidate})
+
+
+class FunctionalMapMatcher(Matcher):
+    """Shared pipeline of the descriptor-based functional-map matchers.
+
+    Parameters:
+        k: spectral size of ``C`` (k × k before refinement).
+        refine: ``"icp"`` | ``"zoomout"`` | ``"none"``; refine_iters: ICP cap / extra ZoomOut iterations;
+        refine_samples: vertices used in the refinement iterations (None: all);
+        standardise: centre / scale each descriptor channel (area-weighted) before projecting;
+        zoomout_k_max, zoomout_step, zoomout_k_start: ZoomOut schedule (default k -> min eigenpairs).
+        orientation_prior: ``"channels"`` (or True) | ``"select"`` | ``"none"`` (or False).
+        prealign: ``"icp"`` | ``"centroid"`` | ``"none"`` rigid pre-alignment for the prior;
+        icp_candidates: start candidates of that ICP (``"all"``, ``"identity"``, ``"pca"``).
+        coord_weight, normal_weight: weights of the extrinsic descriptor channels (relative to the
+        descriptor block); embed_coord_weight, embed_normal_weight: weights in the point-map steps
+        (relative to the spectral embedding).
+    """
+
+    needs_descriptors = True
+
+    def __init__(self, k: int = 35, refine: str = "icp", refine_iters: int = 10,
+                 zoomout_k_max: int | None = None, zoomout_step: int = 1, zoomout_k_start: int | None = None,
+                 orientation_prior: str | bool = "select", prealign: str = "icp",
+                 icp_candidates: str = "all", coord_weight: float = 1.0, normal_weight: float = 0.5,
+                 embed_coord_weight: float = 0.1, embed_normal_weight: float = 0.1,
+                 refine_samples: int | None = 1000, standardise: bool = True):
+        if refine not in REFINEMENTS:
+            raise KneeFMError(f"unknown refinement {refine!r}; choose one of {REFINEMENTS}")
+        prior = {True: "channels", False: "none"}.get(orientation_prior, orientation_prior)
+        if prior not in ("channels", "select", "none"):
+            raise KneeFMError(f"orientation_prior must be 'channels', 'select' or 'none', got {orientation_prior!r}")
+        self.k, self.refine, self.refine_iters = int(k), refine, int(refine_iters)
+        self.refine_samples, self.standardise = refine_samples, bool(standardise)
+        self.zoomout = {"k_max": zoomout_k_max, "step": zoomout_step, "k_start": zoomout_k_start}
+        self.prior, self.prealign, self.icp_candidates = prior, prealign, icp_candidates
+        self.coord_weight, self.normal_weight = coord_weight, normal_weight
+        self.embed_coord_weight, self.embed_normal_weight = embed_coord_weight, embed_normal_weight
+
+    def solve_fmap(self, A: np.ndarray, B: np.ndarray, template: Shape, subject: Shape) -> np.ndarray:
+        """``C_{T->S}`` (k_S, k_T) from coefficients A (k_T, q), B (k_S, q)."""
+        raise NotImplementedError
+
+    def k_subject(self) -> int:
+        return self.k
+
+    def check_shapes(self, template: Shape, subject: Shape) -> None:
+        check_spectrum(template, self.k, "template")
+        check_spectrum(subject, self.k_subject(), "subject")
+
+    def _match(self, template, subject, F_T, F_S) -> MatchResult:
+        k, kS = self.k, self.k_subject()
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        A = descriptor_coefficients(template, F_T, k, standardise=self.standardise)
+        B = descriptor_coefficients(subject, F_S, kS, standardise=self.standardise)
+        scale = np.sqrt(0.5 * (np.sum(A ** 2) + np.sum(B ** 2))) or 1.0
+        A, B = A / scale, B / scale                                        # descriptor block: unit size
+        timings["coefficients"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        transform, emb_T, emb_S = np.eye(4), None, None
+        if self.prior != "none":
+            icp = {"candidates": self.icp_candidates, "n_coarse": 500, "n_fine": 1000} if self.prealign == "icp" else {}
+            transform = rigid_prealign(template, subject, self.prealign, **icp)
+            cT, cS, nT, nS = aligned_geometry(template, subject, transform)
+            Ae, Be = [np.zeros((k, 0))], [np.zeros((kS, 0))]
+            for w, ft, fs in ((self.coord_weight, cT, cS), (self.normal_weight, nT, nS)):
+                if w:
+                    at, bs = descriptor_coefficients(template, ft, k), descriptor_coefficients(subject, fs, kS)
+                    s = np.sqrt(0.5 * (np.sum(at ** 2) + np.sum(bs ** 2))) or 1.0
+                    Ae.append(w * at / s)                                  # block of size w vs descriptors' 1
+                    Be.append(w * bs / s)
+            Ae, Be = np.concatenate(Ae, 1), np.concatenate(Be, 1)
+            emb_T, emb_S = extrinsic_channels(template, subject, transform, self.embed_coord_weight,
+                                              self.embed_normal_weight, k=k)
+            if emb_T.shape[1] == 0:
+                emb_T = emb_S = None
+        timings["prealign"] = time.perf_counter() - t0
+
+        candidates = []
+        if self.prior in ("none", "select"):
+            candidates.append(("intrinsic", A, B))
+        if self.prior in ("channels", "select"):
+            candidates.append(("extrinsic", np.concatenate([A, Ae], 1), np.concatenate([B, Be], 1)))
+        best = None
+        t_fit = t_ref = 0.0
+        for label, A_c, B_c in candidates:
+            t1 = time.perf_counter()
+            C0 = self.solve_fmap(A_c, B_c, template, subject)
+            t2 = time.perf_counter()
+            extra = dict(self.zoomout) if self.refine == "zoomout" else {}
+            if self.refine != "none":
+                extra["n_samples"] = self.refine_samples
+            C, t2s = refine(C0, template, subject, self.refine, self.refine_iters, emb_T, emb_S, **extra)
+            t3 = time.perf_counter()
+            t_fit, t_ref = t_fit + t2 - t1, t_ref + t3 - t2
+            dist = extrinsic_distortion(t2s, template, subject) if self.prior == "select" else np.nan
+            if best is None or dist < best[0]:
+                best = (dist, label, C, t2s, C0)
+        timings["fmap"], timings["refine"] = t_fit, t_ref
+        dist, label, C, t2s, C0 = best
+        return MatchResult(t2s=t2s, C=C, timings=timings,
+                           extras={"C_initial": C0, "transform": transform, "candidate": label,
+                                   "extrinsic_distortion": dist})
+
+
+@register_matcher("fm_procrustes")
+class ProcrustesMatcher(FunctionalMapMatcher):
+    """Eq. (5) orthogonal Procrustes functional map + refinement (see :class:`FunctionalMapMatcher`)."""
+
+    def solve_fmap(self, A, B, template, subject):
+        return procrustes_fmap(A, B)
+
+
+@register_matcher("fm_optimization")
+class OptimizationMatcher(FunctionalMapMatcher):
+    """Eq. (6) on the Stiefel manifold ``St(k + k_extra, k)`` from the Procrustes start.
+
+    Extra parameters: ``alpha`` (Dirichlet energy ``tr(Cᵀ Λ̃_S C)``, acts only when
+    ``k_extra > 0``), ``beta`` (Laplacian commutativity ``||C Λ̃_T − Λ̃_S C||²``), ``max_iter``.
+    """
+
+    def __init__(self, alpha: float = 1e-2, beta: float = 1e-1, k_extra: int = 0, max_iter: int = 200, **kw):
+        super().__init__(**kw)
+        self.alpha, self.beta, self.k_extra, self.max_iter = float(alpha), float(beta), int(k_extra), int(max_iter)
+        if self.k_extra < 0:
+            raise KneeFMError(f"k_extra must be >= 0, got {k_extra}")
+
+    def k_subject(self) -> int:
+        return self.k + self.k_extra
+
+    def solve_fmap(self, A, B, template, subject):
+        C0 = procrustes_fmap(A, B)
+        return stiefel_fmap(A, B, template.evals, subject.evals, alpha=self.alpha, beta=self.beta, C0=C0,
+                            max_iter=self.max_iter)

@@ -1,0 +1,131 @@
+"""Extrinsic orientation prior: what intrinsic functional maps cannot see.
+
+Intrinsic quantities (eigenfunctions, HKS/WKS, and any isometry-invariant descriptor) are blind
+to the two failure modes that matter most for knee structures:
+
+* **left–right (medial–lateral) flips**: a near-symmetric structure has an intrinsic
+  self-symmetry, so the functional map of the reflection fits the descriptors as well as the
+  true one (it is another orthogonal ``C``);
+* **thin cartilage plates**: top and bottom surfaces of a plate ~2 mm thick are intrinsically
+  near-identical, the low eigenfunctions barely separate them, and both sides get confused.
+
+All shapes are in world mm of similarly oriented scans, so extrinsic information is trustworthy
+once the template is rigidly pre-aligned to the subject (:func:`rigid_prealign`, the robust ICP of
+:mod:`kneefm.correspondence.icp`). The prior then adds per-vertex *extrinsic channels*
+(:func:`extrinsic_channels`): aligned, centred coordinates divided by the subject's RMS radius,
+and aligned unit normals. They are used twice, both optional:
+
+1. as extra descriptor channels before the functional-map fit (their spectral coefficients are
+   appended to ``A``, ``B``): the coordinate functions are smooth, so they are well represented
+   by 35 eigenfunctions and pin down the flip;
+2. as extra coordinates of the spectral embedding in every point-map step: the normals, which
+   flip sign between the two faces of a plate, are high-frequency at the rim and poorly
+   represented spectrally, but separate top from bottom directly in the nearest-neighbour search.
+
+Weights are dimensionless, relative to the spread of the spectral embedding: a channel block of
+weight ``w`` is scaled to RMS spread ``w · sqrt(k / area)``, the RMS row norm of ``Phi``
+(``Σ_i m_i ||Phi_i||² = k``).
+
+:func:`extrinsic_distortion` scores a point map by its residual after the best rigid motion
+(area-weighted Kabsch, no reflection): a flipped map has a large residual even when it is
+intrinsically perfect. Matchers can use it to choose among candidate maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kneefm.correspondence.icp import rigid_icp
+from kneefm.correspondence.validation import check_pointmap
+from kneefm.errors import KneeFMError
+from kneefm.geometry.shape import Shape
+
+
+def rigid_prealign(template: Shape, subject: Shape, mode: str = "icp", **icp_params) -> np.ndarray:
+    """4×4 rigid transform template -> subject: ``"icp"`` (robust ICP), ``"centroid"``
+    (translation of area-weighted centroids), or ``"none"`` (identity)."""
+    if mode == "none":
+        return np.eye(4)
+    if mode == "centroid":
+        T = np.eye(4)
+        T[:3, 3] = (subject.vertex_areas @ subject.verts / subject.area
+                    - template.vertex_areas @ template.verts / template.area)
+        return T
+    if mode == "icp":
+        return rigid_icp(template.verts, subject.verts, subject.normals, source_weights=template.vertex_areas,
+                         target_weights=subject.vertex_areas, **icp_params).transform
+    raise KneeFMError(f"unknown pre-alignment {mode!r}; choose 'icp', 'centroid' or 'none'")
+
+
+def aligned_geometry(template: Shape, subject: Shape, transform: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Dimensionless extrinsic functions of both shapes in the subject frame.
+
+    Template points go through ``transform`` (template -> subject); both point sets are centred on
+    the subject's area-weighted centroid and divided by its RMS radius; template normals are
+    rotated.
+
+    Shapes:
+        transform: (4, 4) -> coords_T (n_T, 3), coords_S (n_S, 3), normals_T (n_T, 3), normals_S (n_S, 3).
+    """
+    transform = np.asarray(transform, float)
+    if transform.shape != (4, 4):
+        raise KneeFMError(f"transform must be 4x4, got {transform.shape}")
+    R, t = transform[:3, :3], transform[:3, 3]
+    c = subject.vertex_areas @ subject.verts / subject.area
+    radius = float(np.sqrt(subject.vertex_areas @ np.sum((subject.verts - c) ** 2, axis=1) / subject.area))
+    return ((template.verts @ R.T + t - c) / radius, (subject.verts - c) / radius,
+            template.normals @ R.T, subject.normals)
+
+
+def extrinsic_channels(template: Shape, subject: Shape, transform: np.ndarray, coords: float = 1.0,
+                       normals: float = 1.0, k: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted extrinsic channels for the point-map embedding (module docstring).
+
+    Blocks of :func:`aligned_geometry` scaled by ``weight · sqrt(k / area)`` of their own shape, so
+    that weight 1 has the RMS spread of the spectral embedding ``Phi[:, :k]``; a zero weight drops
+    the block.
+
+    Shapes:
+        transform: (4, 4) -> (n_T, p), (n_S, p) with p in {0, 3, 6}.
+    """
+    cT, cS, nT, nS = aligned_geometry(template, subject, transform)
+    scale_t = np.sqrt((k or template.k) / template.area)
+    scale_s = np.sqrt((k or subject.k) / subject.area)
+    blocks_t, blocks_s = [], []
+    for w, bt, bs in ((coords, cT, cS), (normals, nT, nS)):
+        if w:
+            blocks_t.append(w * scale_t * bt)
+            blocks_s.append(w * scale_s * bs)
+    if not blocks_t:
+        return np.zeros((template.n_verts, 0)), np.zeros((subject.n_verts, 0))
+    return np.concatenate(blocks_t, axis=1), np.concatenate(blocks_s, axis=1)
+
+
+def kabsch(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Proper rotation ``R`` and translation ``t`` minimising ``Σ w_i ||R p_i + t − q_i||²``.
+
+    Shapes:
+        P, Q: (n, 3), weights: (n,) -> R (3, 3) with det +1, t (3,).
+    """
+    w = np.ones(len(P)) if weights is None else np.asarray(weights, float)
+    w = w / w.sum()
+    cp, cq = w @ P, w @ Q
+    H = ((P - cp) * w[:, None]).T @ (Q - cq)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    return R, cq - R @ cp
+
+
+def extrinsic_distortion(t2s: np.ndarray, template: Shape, subject: Shape) -> float:
+    """Area-weighted RMS residual (mm) of the best rigid fit of the template onto ``subject.verts[t2s]``.
+
+    Direction: ``t2s`` template -> subject. Zero for a map that is a rigid motion; large for a
+    mirror-flipped map, which no proper rotation can explain.
+    """
+    t2s = check_pointmap(t2s, template.n_verts, subject.n_verts)
+    Q = subject.verts[t2s]
+    R, t = kabsch(template.verts, Q, template.vertex_areas)
+    res = np.sum((template.verts @ R.T + t - Q) ** 2, axis=1)
+    return float(np.sqrt(template.vertex_areas @ res / template.area))

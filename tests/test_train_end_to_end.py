@@ -1,0 +1,96 @@
+"""End-to-end ``train.py`` runs on a tiny phantom and on a folder of unseen label maps."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["data.n_subjects=4", "data.spacing=[1.2,1.2,1.2]", "shape.target_faces=1500", "shape.k=20", "n_jobs=1"]
+
+
+def _train(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, OMP_NUM_THREADS="1", CI="1")
+    cmd = [sys.executable, "train.py", f"paths.data_dir={tmp_path / 'data'}", f"paths.log_dir={tmp_path / 'logs'}",
+           *overrides]
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+
+
+def _run_dir(tmp_path: Path, task: str) -> Path:
+    runs = sorted((tmp_path / "logs" / "runs" / task).iterdir())
+    assert runs, f"no run directory for {task}"
+    return runs[-1]
+
+
+@pytest.mark.slow
+def test_icp_run_on_tiny_phantom_writes_the_contracted_outputs(tmp_path):
+    proc = _train(tmp_path, "method=icp", "structure=FC", *TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = _run_dir(tmp_path, "icp_FC")
+    reg = np.load(run / "registered.npz")
+    ids = list(reg["subject_ids"])
+    assert len(ids) == 4 and set(reg["split"]) <= {"train", "test"}
+    template = str(reg["template_id"])
+    assert template in ids and reg["split"][ids.index(template)] == "train"
+    pts, faces = reg["FC_points"], reg["FC_template_faces"]
+    assert pts.shape[0] == 4 and pts.shape[2] == 3 and faces.max() < pts.shape[1]
+    metrics = json.loads((run / "metrics.json").read_text())
+    fc = metrics["test"]["FC"]
+    # ICP is far better than chance (FC spans ~60 mm) but not perfect on a non-rigid population
+    assert 0.2 < fc["error_mean_mm"] < 10.0 and fc["error_p90_mm"] >= fc["error_median_mm"]
+    events = list((tmp_path / "logs" / "tensorboard" / "FC").rglob("events.out.tfevents*"))
+    assert events, "no TensorBoard events written"
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(events[0].parent)).Reload()
+    assert "test/FC/error_mean_mm" in acc.Tags()["scalars"]
+    assert "correspondence/FC" in acc.Tags()["images"]
+    # a second run reuses the cached registration and reports the same errors
+    proc = _train(tmp_path, "method=icp", "structure=FC", *TINY)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    again = json.loads((_run_dir(tmp_path, "icp_FC") / "metrics.json").read_text())
+    assert again["test"]["FC"]["error_mean_mm"] == pytest.approx(fc["error_mean_mm"])
+
+
+@pytest.mark.slow
+def test_folder_of_unseen_label_maps_with_other_spacing_origin_and_orientation(tmp_path):
+    """Phantom label arrays rewritten with an oblique, anisotropic, flipped grid: a dataset never seen."""
+    from scipy.spatial.transform import Rotation
+
+    from kneefm.data.io import read_label_map, write_label_map
+    from kneefm.data.phantom import PhantomConfig, generate_phantom
+
+    src = tmp_path / "src"
+    generate_phantom(src, PhantomConfig(n_subjects=3, seed=5, spacing=(1.2, 1.2, 1.2)))
+    dst = tmp_path / "unseen"
+    affine = np.eye(4)
+    affine[:3, :3] = Rotation.from_euler("zxy", [25, -15, 170], degrees=True).as_matrix() @ np.diag([0.9, 1.1, 1.4])
+    affine[:3, 3] = [-80.0, 140.0, -33.0]
+    for i, p in enumerate(sorted((src / "images").iterdir())):
+        lm = read_label_map(p)
+        write_label_map(dst / "images" / f"knee{i}.mhd" if i % 2 else dst / "images" / f"knee{i}.nii.gz",
+                        lm.labels[::-1], affine)
+    proc = _train(tmp_path, "data=folder", f"data.root={dst}", "method=icp", "structure=FB",
+                  "shape.target_faces=1500", "shape.k=20", "n_jobs=1")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = _run_dir(tmp_path, "icp_FB")
+    reg = np.load(run / "registered.npz")
+    assert sorted(reg["subject_ids"]) == ["knee0", "knee1", "knee2"]
+    # registered points lie in each subject's world frame: near the rewritten grid's voxels
+    centre = affine[:3, :3] @ (np.array(lm.labels.shape) / 2) + affine[:3, 3]
+    assert np.linalg.norm(reg["FB_points"].reshape(-1, 3).mean(0) - centre) < 100
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert "error_mean_mm" not in metrics["test"]["FB"]  # no ground truth for real data
+
+
+def test_bad_data_root_gives_a_clear_error_without_traceback(tmp_path):
+    proc = _train(tmp_path, "data=folder", f"data.root={tmp_path / 'missing'}", "method=icp", "structure=FB")
+    assert proc.returncode == 2
+    assert "kneefm: error:" in proc.stderr and "does not exist" in proc.stderr
+    assert "Traceback" not in proc.stderr
