@@ -1,0 +1,10 @@
+# FMNet (Litany 2017) trained on ICP pseudo-ground-truth; at test time Procrustes on the learned
+# descriptors + the same refinement as the classical functional-map methods.
+defaults:
+  - /model@_global_.model: fmnet
+name: fmnet
+trainable: true
+uses_descriptors: true
+params:
+  k: ${shape.k}
+  refine: icp

@@ -1,0 +1,2 @@
+name: gcn
+kwargs: {width: 128, n_layers: 3}

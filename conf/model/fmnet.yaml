@@ -1,0 +1,22 @@
+# FMNet training (paper Section 3). `model/extractor=resmlp|edgeconv|gcn` swaps the extractor.
+defaults:
+  - extractor: resmlp
+solver: lstsq            # functional-map layer during training (Procrustes at test time)
+ridge: 0.0
+normalization: l2        # soft-correspondence column normalisation (Litany: l2)
+optimizer:
+  _target_: torch.optim.Adam
+  _partial_: true
+  lr: 1.0e-3
+scheduler: null
+supervision: icp         # icp (pseudo-ground-truth, the paper) | gt (phantom's true maps)
+n_train_subjects: 50
+n_val_pairs: 5
+n_samples: 1000          # ground-truth-matched vertices per shape and iteration
+n_anchors: 1000          # target vertices of the soft correspondence (geodesics precomputed)
+batch_size: 1
+max_steps: 300           # the paper: 200-300 iterations
+val_check_interval: 50
+ckpt_path: null          # resume training from a checkpoint
+use_best: true           # test with the checkpoint of lowest val/loss
+fast_dev_run: false

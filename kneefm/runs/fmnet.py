@@ -1,0 +1,181 @@
+"""Train FMNet on ICP pseudo-ground-truth (or the phantom's true maps) and return its matcher.
+
+Paper, Section 3: ``n_train_subjects`` (50) training subjects, ICP maps between every ordered
+pair (both directions of each pair are separate training examples), ~1K ground-truth-matched
+vertices per shape and iteration, lr 1e-3, a few hundred iterations. Validation pairs map the
+template to held-out (test-split) subjects; where the phantom's ground truth exists they also
+report ``val/error_mean_mm`` against it. ``model.supervision=gt`` trains on the true maps
+instead, to measure what pseudo-ground-truth costs.
+
+Caches (content-keyed, atomic): ICP pseudo-ground-truth maps and anchor geodesics.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import numpy as np
+import pytorch_lightning as pl
+import torch
+from omegaconf import DictConfig, OmegaConf
+from scipy.spatial import cKDTree
+from torch.utils.data import DataLoader
+
+from kneefm.cache import cached_npz, content_hash
+from kneefm.correspondence.icp import icp_pointmap
+from kneefm.data.pairs import PairDataset, PairSampler, PreparedShape, collate_pairs
+from kneefm.errors import KneeFMError
+from kneefm.models.lightning_module import FMNetModule
+from kneefm.models.matcher import FMNetMatcher
+from kneefm.progress import progress
+from kneefm.runs.datasets import ground_truth_for
+
+log = logging.getLogger(__name__)
+
+
+def _icp_t2s(src, dst) -> np.ndarray:
+    return icp_pointmap(src, dst)[0]
+
+
+def icp_pseudo_ground_truth(shapes: list, pairs: list[tuple[int, int]], cache_dir: str | Path | None,
+                            n_jobs: int = 1) -> dict[tuple[int, int], np.ndarray]:
+    """ICP maps ``maps[(i, j)][v]`` = vertex of shape j matched to vertex v of shape i (cached)."""
+    from joblib import Parallel, delayed
+
+    key = "icp_pseudo_gt_" + content_hash([content_hash(s.verts, s.faces) for s in shapes], pairs)
+
+    def compute():
+        jobs = (delayed(_icp_t2s)(shapes[i], shapes[j]) for i, j in pairs)
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(jobs) if n_jobs != 1 else \
+            (_icp_t2s(shapes[i], shapes[j]) for i, j in pairs)
+        maps = list(progress(results, "ICP pseudo-ground-truth pairs", total=len(pairs)))
+        return {f"{i}_{j}": m for (i, j), m in zip(pairs, maps)}
+
+    arrays = cached_npz(Path(cache_dir) / "fmnet" if cache_dir else None, key, compute)
+    return {(i, j): arrays[f"{i}_{j}"] for i, j in pairs}
+
+
+def true_maps(shapes: list, ids: list[str], pairs: list[tuple[int, int]], ground_truth) -> dict:
+    """Phantom ground-truth maps, snapped to the nearest target vertex."""
+    out = {}
+    for i, j in pairs:
+        landed = ground_truth.map_points(shapes[i].verts, ids[i], ids[j])
+        out[(i, j)] = cKDTree(shapes[j].verts).query(landed)[1].astype(np.int64)
+    return out
+
+
+class PairDataModule(pl.LightningDataModule):
+    """Training pairs (all ordered pairs of the training subjects) and validation pairs."""
+
+    def __init__(self, train: PairDataset, val: PairDataset | None, batch_size: int = 1, seed: int = 0):
+        super().__init__()
+        self.train_set, self.val_set, self.batch_size, self.seed = train, val, int(batch_size), int(seed)
+
+    def train_dataloader(self) -> DataLoader:
+        trainer = self.trainer
+        sampler = PairSampler(len(self.train_set.pairs), shuffle=True, seed=self.seed,
+                              num_replicas=trainer.world_size if trainer else 1,
+                              rank=trainer.global_rank if trainer else 0)
+        return DataLoader(self.train_set, batch_size=self.batch_size, sampler=sampler, collate_fn=collate_pairs)
+
+    def val_dataloader(self):
+        if self.val_set is None:
+            return []
+        sampler = PairSampler(len(self.val_set.pairs), shuffle=False, seed=self.seed)
+        return DataLoader(self.val_set, batch_size=1, sampler=sampler, collate_fn=collate_pairs)
+
+
+def build_pair_data(cfg: DictConfig, shape_data, structure: str) -> tuple[PairDataModule, int]:
+    """Prepared shapes, pseudo-ground-truth and the pair datasets for one structure."""
+    mcfg = cfg.model
+    ds = shape_data.dataset
+    rng = np.random.default_rng(int(cfg.seed))
+    train_ids = ds.split_ids("train")
+    n_train = min(int(mcfg.n_train_subjects), len(train_ids))
+    if n_train < 2:
+        raise KneeFMError(f"FMNet needs at least 2 training subjects, the dataset has {len(train_ids)}",
+                          path=ds.root, structure=structure)
+    chosen = sorted(rng.choice(train_ids, n_train, replace=False).tolist())
+    if shape_data.template_id not in chosen:
+        chosen[0] = shape_data.template_id
+    val_ids = ds.split_ids("test")[: int(mcfg.n_val_pairs)]
+    ids = chosen + val_ids
+    cache = Path(cfg.paths.cache_dir)
+    prepared = [PreparedShape.build(shape_data.shapes[(i, structure)], shape_data.descriptors[(i, structure)],
+                                    n_anchors=int(mcfg.n_anchors), seed=int(cfg.seed), cache_dir=cache / "fmnet")
+                for i in progress(ids, f"anchor geodesics {structure}")]
+    shapes = [p.shape for p in prepared]
+    train_pairs = [(a, b) for a in range(n_train) for b in range(n_train) if a != b]
+    t = chosen.index(shape_data.template_id)
+    val_pairs = [(t, n_train + v) for v in range(len(val_ids))]
+    gt = ground_truth_for(ds)
+    supervision = str(mcfg.supervision)
+    if supervision == "icp":
+        maps = icp_pseudo_ground_truth(shapes, train_pairs + val_pairs, cache, n_jobs=int(cfg.n_jobs))
+    elif supervision == "gt":
+        if gt is None:
+            raise KneeFMError("model.supervision=gt needs ground-truth correspondences (the phantom)", path=ds.root)
+        maps = true_maps(shapes, ids, train_pairs + val_pairs, gt)
+    else:
+        raise KneeFMError(f"model.supervision must be 'icp' or 'gt', got {supervision!r}")
+    k = int(cfg.shape.k)
+    train = PairDataset(prepared, {p: maps[p] for p in train_pairs}, n_samples=int(mcfg.n_samples), k=k,
+                        seed=int(cfg.seed), pairs=train_pairs)
+    val = None
+    if val_pairs:
+        val_true = true_maps(shapes, ids, val_pairs, gt) if gt is not None else None
+        val = PairDataset(prepared, {p: maps[p] for p in val_pairs}, n_samples=int(mcfg.n_samples), k=k,
+                          seed=int(cfg.seed), true_maps=val_true, pairs=val_pairs)
+    in_dim = int(prepared[0].descriptor.shape[1])
+    return PairDataModule(train, val, batch_size=int(mcfg.batch_size), seed=int(cfg.seed)), in_dim
+
+
+def build_module(cfg: DictConfig, in_dim: int) -> FMNetModule:
+    mcfg = cfg.model
+    extractor_kwargs = OmegaConf.to_container(mcfg.extractor.kwargs, resolve=True) or {}
+    extractor_kwargs["in_dim"] = in_dim
+    from kneefm.models.fmnet import FMNet
+
+    net = FMNet(extractor=str(mcfg.extractor.name), extractor_kwargs=extractor_kwargs,
+                solver=str(mcfg.solver), ridge=float(mcfg.ridge), normalization=str(mcfg.normalization))
+    optimizer = hydra.utils.instantiate(mcfg.optimizer)
+    scheduler = hydra.utils.instantiate(mcfg.scheduler) if mcfg.get("scheduler") else None
+    return FMNetModule(net=net, optimizer=optimizer, scheduler=scheduler, eval_solver="procrustes", k=int(cfg.shape.k))
+
+
+def train_fmnet_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -> "StructureMatchers":
+    """Train one FMNet per structure (as the paper) and return a matcher dispatching on structure."""
+    matchers = {}
+    for structure in shape_data.structures:
+        datamodule, in_dim = build_pair_data(cfg, shape_data, structure)
+        module = build_module(cfg, in_dim)
+        ckpt_dir = output_dir / "checkpoints" / structure
+        callbacks = [pl.callbacks.ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/loss",
+                                                  mode="min", save_last=True),
+                     pl.callbacks.LearningRateMonitor(logging_interval="step")]
+        trainer = hydra.utils.instantiate(cfg.trainer, logger=logger or False, callbacks=callbacks,
+                                          max_steps=int(cfg.model.max_steps), max_epochs=-1,
+                                          val_check_interval=int(cfg.model.val_check_interval),
+                                          check_val_every_n_epoch=None, use_distributed_sampler=False,
+                                          fast_dev_run=bool(cfg.model.get("fast_dev_run", False)))
+        log.info("training FMNet for %s on %d pairs (%s supervision)", structure, len(datamodule.train_set.pairs),
+                 cfg.model.supervision)
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.model.get("ckpt_path"))
+        best = callbacks[0].best_model_path
+        if best and cfg.model.get("use_best", True):
+            module = FMNetModule.load_from_checkpoint(best, net=module.net, weights_only=False)
+        fm_params = OmegaConf.to_container(cfg.method.params, resolve=True)
+        matchers[structure] = FMNetMatcher(module.net.cpu(), **fm_params)
+    return StructureMatchers(matchers)
+
+
+class StructureMatchers:
+    """One matcher per structure behind the single-matcher interface."""
+
+    def __init__(self, matchers: dict):
+        self.matchers = matchers
+
+    def match(self, template, subject, template_desc=None, subject_desc=None):
+        return self.matchers[template.structure].match(template, subject, template_desc, subject_desc)
