@@ -1,0 +1,207 @@
+"""Fitting a shape model to new shapes: exact (Eq. 11), regularised (Eq. 13), pose + shape (Eq. 14).
+
+Notation: observed coordinate rows ``o`` (the structures present), ``A = Omega_o^{1/2} P_o``,
+``z = Omega_o^{1/2} (Y_o - mean_o)``, ``Lambda = diag(eigenvalues)``. ``weighted=True`` uses the
+model's coordinate weights Omega (identity for a PDM; for SOMOS the G-SVD metric of Eq. 11);
+``weighted=False`` is the unweighted data term of Eq. 13 as printed.
+
+- Exact fit (``reg_weight = 0``): ``b = argmin ||A b - z||^2`` (minimum-norm least squares). With all
+  structures observed and ``weighted=True`` it equals Eq. 11, ``b = P^T Omega (Y - mean)``.
+- Regularised, ``form="map"`` (default, stable): Levenberg–Marquardt on the stacked residual
+  ``r(b) = [A b - z ; sqrt(w) Lambda^{-1/2} b]``, Jacobian ``[A ; sqrt(w) Lambda^{-1/2}]``; the
+  minimiser is ``b = (A^T A + w Lambda^{-1})^{-1} A^T z`` — the MAP estimate, equal to the mean of
+  the posterior shape model with isotropic observation noise of variance ``w`` (mm^2).
+- Regularised, ``form="paper"``: Eq. 13 as printed, ``||A b - z||^2 + w / g(b)`` with the Gaussian
+  density g of Eq. 12; ``w / g(b) = exp(log w + (c/2) log 2 pi + (1/2) sum log lambda + b^T
+  Lambda^{-1} b / 2)`` is evaluated in log space and fitted by LM with the residual
+  ``sqrt(w / g(b))`` (Jacobian ``sqrt(w / g(b)) Lambda^{-1} b / 2``). It overflows double precision
+  when that exponent passes ~709 (many modes with large eigenvalues): a clear error is raised
+  then. Kept to reproduce the paper (w = 1e-10 was its choice).
+- Missing structures: fit on the observed rows only; ``points`` is the full instance, so the
+  missing structures are predicted by ``mean + P b``.
+- Pose + shape (Eq. 14, Cootes et al. 2004 / ICP): alternate (i) closest points both ways —
+  each model vertex's nearest target point, and each target point's nearest model vertex,
+  averaged per model vertex into a virtual target; (ii) rigid Procrustes (no reflection) of the
+  model instance onto it; (iii) an exact or regularised shape step in the model frame.
+
+Shapes:
+    target (n_obs, 3) (the observed structures in model order) or (n, 3) (full, observed rows used);
+    b (c,), points (n, 3); target point cloud for pose + shape (m, 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from kneefm.errors import KneeFMError
+from kneefm.ssm.gpa import procrustes_align
+from kneefm.ssm.lm import levenberg_marquardt
+from kneefm.ssm.model import ShapeModel
+
+FORMS = ("map", "paper")
+
+
+@dataclass
+class FitResult:
+    b: np.ndarray            # (c,)
+    points: np.ndarray       # (n, 3) full model instance (missing structures predicted)
+    rms: float               # RMS distance (mm) over the observed vertices
+    n_iter: int = 0
+    converged: bool = True
+    history: list[float] = field(default_factory=list)
+
+
+@dataclass
+class PoseShapeFit:
+    b: np.ndarray              # (c,)
+    rotation: np.ndarray       # (3, 3), det +1: target frame = model frame @ R.T + t
+    translation: np.ndarray    # (3,)
+    points: np.ndarray         # (n, 3) fitted instance in the target's frame
+    history: list[float]       # symmetric mean closest-point distance (mm) per iteration
+    n_iter: int
+    converged: bool
+
+
+def _observed_system(model: ShapeModel, target: np.ndarray, observed, weighted: bool, n_modes: int | None):
+    names = model.structures if observed is None else ([observed] if isinstance(observed, str) else list(observed))
+    rows = model.vertex_rows(names)
+    y = np.asarray(target, dtype=np.float64)
+    if y.ndim != 2 or y.shape[1] != 3:
+        raise KneeFMError(f"target must be (n, 3) points, got {y.shape}")
+    if y.shape[0] == model.n_points and len(rows) != model.n_points:
+        y = y[rows]
+    if y.shape[0] != len(rows):
+        raise KneeFMError(f"target has {y.shape[0]} points; observed structures {tuple(names)} have "
+                          f"{len(rows)} (full model: {model.n_points})")
+    if not np.isfinite(y).all():
+        raise KneeFMError("target contains NaN or inf")
+    c = model.n_modes if n_modes is None else int(n_modes)
+    if not 1 <= c <= model.n_modes:
+        raise KneeFMError(f"n_modes must be in 1..{model.n_modes}, got {n_modes}")
+    idx = (3 * rows[:, None] + np.arange(3)).reshape(-1)
+    sw = np.sqrt(model.omega[idx]) if weighted else np.ones(len(idx))
+    a = model.modes[idx, :c] * sw[:, None]
+    z = (y.reshape(-1) - model.mean[idx]) * sw
+    return a, z, y, rows, c
+
+
+def _result(model, b, y_obs, rows, **kw) -> FitResult:
+    pts = model.instance(b)
+    rms = float(np.sqrt(np.mean(np.sum((pts[rows] - y_obs) ** 2, axis=1))))
+    return FitResult(b, pts, rms, **kw)
+
+
+def paper_log_penalty(b: np.ndarray, eigenvalues: np.ndarray, reg_weight: float) -> float:
+    """``log(w / g(b))`` with g the Gaussian density of Eq. 12 (diagonal covariance = eigenvalues)."""
+    lam = np.asarray(eigenvalues, dtype=np.float64)
+    return float(np.log(reg_weight) + 0.5 * len(lam) * np.log(2 * np.pi) + 0.5 * np.log(lam).sum()
+                 + 0.5 * np.sum(b ** 2 / lam))
+
+
+def map_coefficients(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: float = 0.0,
+                     weighted: bool = True, n_modes: int | None = None) -> np.ndarray:
+    """Closed form ``(A^T A + w Lambda^{-1})^{-1} A^T z`` (``w = 0``: least squares). Shapes: -> (c,)."""
+    a, z, _, _, c = _observed_system(model, target, observed, weighted, n_modes)
+    if reg_weight == 0:
+        return np.linalg.lstsq(a, z, rcond=None)[0]
+    return np.linalg.solve(a.T @ a + reg_weight * np.diag(1.0 / model.eigenvalues[:c]), a.T @ z)
+
+
+def fit_shape(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: float = 0.0,
+              form: str = "map", weighted: bool = True, n_modes: int | None = None,
+              max_iter: int = 200) -> FitResult:
+    """Fit coefficients to corresponded target points (exact, or regularised by LM; module docstring).
+
+    ``observed``: structure names present in ``target`` (None = all).
+    """
+    if reg_weight < 0:
+        raise KneeFMError(f"reg_weight must be >= 0, got {reg_weight}")
+    if form not in FORMS:
+        raise KneeFMError(f"form must be one of {FORMS}, got {form!r}")
+    a, z, y, rows, c = _observed_system(model, target, observed, weighted, n_modes)
+    if reg_weight == 0:
+        return _result(model, np.linalg.lstsq(a, z, rcond=None)[0], y, rows)
+    lam = model.eigenvalues[:c]
+    if (lam <= 0).any():
+        raise KneeFMError("regularised fitting needs positive eigenvalues")
+    ata, atz, ztz = a.T @ a, a.T @ z, float(z @ z)
+
+    def data_term(b):
+        return b @ ata @ b - 2 * b @ atz + ztz, ata @ b - atz
+
+    if form == "map":
+        prior_h = np.diag(reg_weight / lam)
+
+        def fun(b):
+            f, g = data_term(b)
+            return f + reg_weight * np.sum(b ** 2 / lam), g + reg_weight * b / lam, ata + prior_h
+    else:
+        log0 = paper_log_penalty(np.zeros(c), lam, reg_weight)
+        if log0 > 700:
+            raise KneeFMError(f"the paper's penalty w/g(b) overflows: log(w/g(0)) = {log0:.0f} > 700 with "
+                              f"{c} modes; use form='map' (the stable MAP equivalent) or fewer modes")
+
+        def fun(b):
+            f, g = data_term(b)
+            u = b / lam
+            pen = np.exp(paper_log_penalty(b, lam, reg_weight))  # = r_p^2, r_p = sqrt(w / g)
+            return f + pen, g + pen * u / 2, ata + pen * np.outer(u, u) / 4
+
+    res = levenberg_marquardt(fun, np.zeros(c), max_iter=max_iter)
+    return _result(model, res.x, y, rows, n_iter=res.n_iter, converged=res.converged, history=res.history)
+
+
+def fit_pose_and_shape(model: ShapeModel, target_points: np.ndarray, observed=None, reg_weight: float = 0.0,
+                       form: str = "map", weighted: bool = True, n_modes: int | None = None,
+                       max_iter: int = 100, tol: float = 1e-7, symmetric: bool = True,
+                       init_rotation: np.ndarray | None = None, init_translation: np.ndarray | None = None
+                       ) -> PoseShapeFit:
+    """Fit pose (rigid) and shape to an unregistered point cloud / mesh vertices (Eq. 14).
+
+    Initial pose: ``init_rotation`` (identity) and a translation matching centroids unless given.
+    Stops when the symmetric closest-point distance changes by less than ``tol`` (relative).
+
+    Shapes: target_points (m, 3) -> :class:`PoseShapeFit` with points (n, 3) in the target frame.
+    """
+    tgt = np.asarray(target_points, dtype=np.float64)
+    if tgt.ndim != 2 or tgt.shape[1] != 3 or len(tgt) == 0:
+        raise KneeFMError(f"target point cloud must be (m, 3), got {tgt.shape}")
+    if not np.isfinite(tgt).all():
+        raise KneeFMError("target point cloud contains NaN or inf")
+    names = model.structures if observed is None else observed
+    rows = model.vertex_rows(names)
+    c = model.n_modes if n_modes is None else int(n_modes)
+    b = np.zeros(c)
+    x = model.instance(b)[rows]
+    rot = np.eye(3) if init_rotation is None else np.asarray(init_rotation, dtype=np.float64)
+    if init_translation is None:
+        trans = tgt.mean(0) - x.mean(0) @ rot.T
+    else:
+        trans = np.asarray(init_translation, dtype=np.float64)
+    tree = cKDTree(tgt)
+    history, converged, it = [], False, 0
+    for it in range(1, max_iter + 1):
+        xt = x @ rot.T + trans
+        d1, j1 = tree.query(xt)
+        acc, cnt = tgt[j1].copy(), np.ones(len(rows))
+        dist = float(d1.mean())
+        if symmetric:
+            d2, i2 = cKDTree(xt).query(tgt)
+            for k in range(3):
+                acc[:, k] += np.bincount(i2, weights=tgt[:, k], minlength=len(rows))
+            cnt += np.bincount(i2, minlength=len(rows))
+            dist = 0.5 * (dist + float(d2.mean()))
+        history.append(dist)
+        if len(history) > 1 and abs(history[-2] - history[-1]) <= tol * max(history[-2], 1e-12):
+            converged = True
+            break
+        virtual = acc / cnt[:, None]
+        rot, trans, _ = procrustes_align(x, virtual)
+        in_model_frame = (virtual - trans) @ rot
+        b = fit_shape(model, in_model_frame, names, reg_weight, form, weighted, c).b
+        x = model.instance(b)[rows]
+    pts = model.instance(b) @ rot.T + trans
+    return PoseShapeFit(b, rot, trans, pts, history, it, converged)

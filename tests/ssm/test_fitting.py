@@ -1,0 +1,138 @@
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from kneefm.errors import KneeFMError
+from kneefm.ssm.fitting import fit_pose_and_shape, fit_shape, map_coefficients, paper_log_penalty
+from kneefm.ssm.model import ShapeModel
+from kneefm.ssm.multi_structure import weighted_model
+from ssm_synth import generative_set, random_rotation
+
+SL = {"FB": slice(0, 10), "FC": slice(10, 16), "TB": slice(16, 30)}
+
+
+@pytest.fixture
+def model_and_data(rng):
+    _, _, b, shapes = generative_set(rng, n_subjects=40, n_points=30, sds=(5.0, 3.0, 1.5))
+    model = weighted_model(shapes, SL, {s: 1.0 for s in SL}, n_modes=3)
+    return model, shapes
+
+
+def test_exact_fit_recovers_coefficients(model_and_data, rng):
+    model, _ = model_and_data
+    b0 = rng.normal(size=3) * np.sqrt(model.eigenvalues)
+    y = model.instance(b0)
+    res = fit_shape(model, y)
+    np.testing.assert_allclose(res.b, b0, atol=1e-9)
+    np.testing.assert_allclose(res.b, model.project(y), atol=1e-9)  # Eq. 11
+    assert res.rms < 1e-9
+
+
+def test_missing_structure_predicted_exactly(model_and_data, rng):
+    model, _ = model_and_data
+    b0 = rng.normal(size=3) * np.sqrt(model.eigenvalues)
+    full = model.instance(b0)
+    observed = ["FB", "TB"]
+    obs_pts = full[model.vertex_rows(observed)]
+    for w in (0.0,):
+        res = fit_shape(model, obs_pts, observed=observed, reg_weight=w)
+        np.testing.assert_allclose(res.points[SL["FC"]], full[SL["FC"]], atol=1e-8)
+    # projection on the observed rows alone (the naive use of Eq. 11) is wrong
+    naive = model.modes[model.coordinate_index(observed)].T @ (obs_pts.reshape(-1) - model.mean[
+        model.coordinate_index(observed)])
+    assert np.linalg.norm(naive - b0) > 1e-3
+    # a full-size target with observed rows selected gives the same answer
+    garbage = full.copy()
+    garbage[SL["FC"]] = 1e6
+    np.testing.assert_allclose(fit_shape(model, garbage, observed=observed).b, b0, atol=1e-8)
+
+
+def test_regularised_map_is_posterior_mean_and_shrinks(model_and_data, rng):
+    model, shapes = model_and_data
+    observed = ["FC"]
+    y = shapes[3, SL["FC"]] + rng.normal(size=(6, 3))
+    idx = model.coordinate_index(observed)
+    a, z = model.modes[idx], y.reshape(-1) - model.mean[idx]
+    lam = np.diag(model.eigenvalues)
+    norms = []
+    for w in (1e-3, 1.0, 10.0, 1e3, 1e6):
+        res = fit_shape(model, y, observed=observed, reg_weight=w)
+        assert res.converged
+        # Gaussian posterior mean, b ~ N(0, Lambda), y = A b + N(0, w I), written in the "Woodbury" form
+        post = lam @ a.T @ np.linalg.solve(a @ lam @ a.T + w * np.eye(len(z)), z)
+        np.testing.assert_allclose(res.b, post, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(res.b, map_coefficients(model, y, observed, w), rtol=1e-7, atol=1e-9)
+        norms.append(np.linalg.norm(res.b))
+    assert all(n1 > n2 for n1, n2 in zip(norms, norms[1:]))
+    assert norms[-1] < 1e-3 * norms[0]
+
+
+def test_paper_form_matches_direct_minimisation(rng):
+    # small well-scaled model so the printed energy is finite and a generic optimiser can check LM
+    _, _, _, shapes = generative_set(rng, n_subjects=20, n_points=4, sds=(2.0, 1.0))
+    model = weighted_model(shapes, {"A": slice(0, 4)}, {"A": 1.0}, n_modes=2)
+    y = model.instance(np.array([3.0, -2.0])) + 0.1 * rng.normal(size=(4, 3))
+    w = 0.05
+    res = fit_shape(model, y, reg_weight=w, form="paper")
+    z = y.reshape(-1) - model.mean
+
+    def energy(b):
+        return np.sum((model.modes @ b - z) ** 2) + np.exp(paper_log_penalty(b, model.eigenvalues, w))
+
+    ref = minimize(energy, np.zeros(2), method="Nelder-Mead", options=dict(xatol=1e-10, fatol=1e-14, maxiter=5000))
+    np.testing.assert_allclose(res.b, ref.x, atol=1e-5)
+    # explicit density: w / g(b) with g of Eq. 12
+    b = np.array([0.3, -0.2])
+    lam = model.eigenvalues
+    g = np.exp(-0.5 * np.sum(b ** 2 / lam)) / np.sqrt((2 * np.pi) ** 2 * np.prod(lam))
+    assert np.exp(paper_log_penalty(b, lam, w)) == pytest.approx(w / g)
+
+
+def test_paper_form_overflow_is_reported():
+    n = 200
+    q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(3 * n, 150)))
+    model = ShapeModel(np.zeros(3 * n), q, np.full(150, 1e4), {"A": slice(0, n)})
+    with pytest.raises(KneeFMError, match="overflow"):
+        fit_shape(model, np.zeros((n, 3)), reg_weight=1e-10, form="paper")
+    assert np.allclose(fit_shape(model, np.zeros((n, 3)), reg_weight=1e-10).b, 0)
+
+
+def test_bad_targets(model_and_data):
+    model, _ = model_and_data
+    with pytest.raises(KneeFMError, match="points"):
+        fit_shape(model, np.zeros((7, 3)), observed=["FC"])
+    with pytest.raises(KneeFMError, match="NaN"):
+        fit_shape(model, np.full((30, 3), np.nan))
+    with pytest.raises(KneeFMError, match="not in this model"):
+        fit_shape(model, np.zeros((6, 3)), observed=["TCM"])
+
+
+def _surface_model(rng, n=600):
+    """Ellipsoid with an off-centre bump; modes: axis stretch and a bend (smooth, orthonormalised)."""
+    k = np.arange(n) + 0.5
+    phi, theta = np.arccos(1 - 2 * k / n), np.pi * (1 + 5 ** 0.5) * k
+    u = np.c_[np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+    bump = 1 + 0.4 * np.exp(-np.sum((u - np.array([0.6, 0.6, 0.5])) ** 2, 1) / 0.1)
+    mean = u * np.array([40.0, 25.0, 15.0]) * bump[:, None]
+    f1 = np.c_[mean[:, 0], np.zeros(n), np.zeros(n)]
+    f2 = np.c_[np.zeros(n), np.zeros(n), (mean[:, 0] / 40.0) ** 2 * 10]
+    q, _ = np.linalg.qr(np.c_[f1.reshape(-1), f2.reshape(-1)])
+    return ShapeModel(mean.reshape(-1), q, np.array([100.0, 25.0]), {"FB": slice(0, n)})
+
+
+def test_pose_and_shape_recovers_rigid_motion_and_shape(rng):
+    model = _surface_model(rng)
+    b0 = np.array([8.0, -4.0])
+    r0 = random_rotation(rng, max_angle=np.deg2rad(20))
+    t0 = np.array([5.0, -3.0, 12.0])
+    target = model.instance(b0) @ r0.T + t0
+    target = target[rng.permutation(len(target))]
+    fit = fit_pose_and_shape(model, target, max_iter=200, tol=1e-10)
+    assert np.linalg.det(fit.rotation) == pytest.approx(1.0)
+    np.testing.assert_allclose(fit.rotation, r0, atol=1e-5)
+    np.testing.assert_allclose(fit.translation, t0, atol=1e-3)
+    np.testing.assert_allclose(fit.b, b0, atol=1e-3)
+    assert fit.history[-1] < 1e-3 and fit.history[-1] < fit.history[0]
+    # regularised variant still aligns, and shrinks b
+    reg = fit_pose_and_shape(model, target, reg_weight=1e3, max_iter=100)
+    assert np.linalg.norm(reg.b) < np.linalg.norm(fit.b)
