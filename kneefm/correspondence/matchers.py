@@ -12,7 +12,7 @@ with ``t2s[i]`` = subject vertex matched to template vertex ``i`` and, for funct
   term ``beta`` and can use a rectangular ``St(k + k_extra, k)`` where ``alpha`` acts.
 
 Functional-map matchers use the extrinsic orientation prior of
-:mod:`~kneefm.correspondence.orientation` by default (``orientation_prior="channels"``):
+:mod:`~kneefm.correspondence.orientation` by default (``orientation_prior="select"``):
 rigid pre-alignment, then aligned coordinates / normals as extra descriptor channels and extra
 point-map coordinates. ``"select"`` instead fits with and without the channels and keeps the map
 of smaller extrinsic distortion; ``"none"`` is the purely intrinsic method of the paper.
@@ -24,6 +24,7 @@ subclass whose constructor takes keyword parameters.
 from __future__ import annotations
 
 import time
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -54,7 +55,7 @@ class MatchResult:
     extras: dict = field(default_factory=dict)
 
 
-class Matcher:
+class Matcher(ABC):
     """Base class: subclasses implement :meth:`_match`; :meth:`match` validates and times it."""
 
     name = "matcher"
@@ -78,8 +79,9 @@ class Matcher:
     def check_shapes(self, template: Shape, subject: Shape) -> None:
         """Refuse unusable shapes before anything else (e.g. spectra of disconnected meshes)."""
 
-    def _match(self, template, subject, template_desc, subject_desc) -> MatchResult:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _match(self, template, subject, template_desc, subject_desc) -> MatchResult:
+        """The method itself (inputs already validated)."""
 
 
 MATCHERS: dict[str, type] = {}
@@ -158,9 +160,9 @@ class FunctionalMapMatcher(Matcher):
         self.coord_weight, self.normal_weight = coord_weight, normal_weight
         self.embed_coord_weight, self.embed_normal_weight = embed_coord_weight, embed_normal_weight
 
+    @abstractmethod
     def solve_fmap(self, A: np.ndarray, B: np.ndarray, template: Shape, subject: Shape) -> np.ndarray:
         """``C_{T->S}`` (k_S, k_T) from coefficients A (k_T, q), B (k_S, q)."""
-        raise NotImplementedError
 
     def k_subject(self) -> int:
         return self.k

@@ -151,9 +151,17 @@ def mask_to_mesh(mask: np.ndarray, affine: np.ndarray, params: MeshingParams | N
     if len(faces) < 20:
         raise KneeFMError(f"meshing left only {len(faces)} faces", path=path, structure=structure)
     quality = mesh_quality(verts, faces)
-    if not (quality["watertight"] and quality["vertex_manifold"]):
+    closed = quality["edge_manifold"] and quality["vertex_manifold"]
+    if not closed:
         msg = f"mesh is not a closed manifold after decimation ({quality})"
         if params.require_watertight:
             raise KneeFMError(msg, path=path, structure=structure)
-        log.warning("%s%s: %s", f"{path} " if path else "", structure or "", msg)
+        log.warning("%s %s: %s", path or "", structure or "", msg)
+    elif quality["self_intersecting"]:
+        # thin plates (cartilage) decimated to a few thousand faces may touch themselves; the
+        # Laplacian is intrinsic and unaffected, voxelisation by ray parity only locally
+        msg = "decimated mesh is closed and manifold but self-intersecting (a thin structure)"
+        if params.require_watertight:
+            raise KneeFMError(msg, path=path, structure=structure)
+        log.info("%s %s: %s", path or "", structure or "", msg)
     return verts, faces
