@@ -94,3 +94,28 @@ def test_bad_data_root_gives_a_clear_error_without_traceback(tmp_path):
     assert proc.returncode == 2
     assert "kneefm: error:" in proc.stderr and "does not exist" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+FMNET_TINY = [*TINY, "data.n_subjects=5", "model.n_train_subjects=3", "model.n_val_pairs=1", "model.n_anchors=100",
+              "model.n_samples=100", "model/extractor=gcn"]
+
+
+@pytest.mark.slow
+def test_fmnet_fast_dev_run_through_train_py(tmp_path):
+    proc = _train(tmp_path, "method=fmnet", "structure=TCL", *FMNET_TINY, "model.fast_dev_run=true")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    run = _run_dir(tmp_path, "fmnet_TCL")
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["method"] == "fmnet" and np.isfinite(metrics["test"]["TCL"]["error_mean_mm"])
+    assert np.load(run / "registered.npz")["TCL_points"].shape[0] == 5
+
+
+@pytest.mark.slow
+def test_fmnet_ddp_with_two_cpu_processes(tmp_path):
+    proc = _train(tmp_path, "method=fmnet", "structure=TCL", *FMNET_TINY, "model.max_steps=4",
+                  "model.val_check_interval=2", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "distributed_backend=gloo" in proc.stderr + proc.stdout or "world_size: 2" in proc.stderr + proc.stdout
+    run = _run_dir(tmp_path, "fmnet_TCL")
+    assert (run / "checkpoints" / "TCL" / "last.ckpt").exists()
+    assert np.load(run / "registered.npz")["TCL_points"].shape[0] == 5

@@ -145,8 +145,11 @@ def build_module(cfg: DictConfig, in_dim: int) -> FMNetModule:
     return FMNetModule(net=net, optimizer=optimizer, scheduler=scheduler, eval_solver="procrustes", k=int(cfg.shape.k))
 
 
-def train_fmnet_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -> "StructureMatchers":
-    """Train one FMNet per structure (as the paper) and return a matcher dispatching on structure."""
+def train_fmnet_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -> "StructureMatchers | None":
+    """Train one FMNet per structure (as the paper) and return a matcher dispatching on structure.
+
+    Returns ``None`` on the non-zero ranks of a distributed (DDP) run.
+    """
     matchers = {}
     for structure in shape_data.structures:
         datamodule, in_dim = build_pair_data(cfg, shape_data, structure)
@@ -163,6 +166,8 @@ def train_fmnet_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -
         log.info("training FMNet for %s on %d pairs (%s supervision)", structure, len(datamodule.train_set.pairs),
                  cfg.model.supervision)
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.model.get("ckpt_path"))
+        if trainer.global_rank != 0:  # DDP: only rank 0 goes on to map the template to every subject
+            return None
         best = callbacks[0].best_model_path
         if best and cfg.model.get("use_best", True):
             module = FMNetModule.load_from_checkpoint(best, net=module.net, weights_only=False)

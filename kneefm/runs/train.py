@@ -83,10 +83,13 @@ def run(cfg: DictConfig) -> float | None:
         matcher = None
     else:
         matcher = build_matcher(cfg, datamodule, logger, output_dir)
+        if matcher is None:  # a non-zero rank of distributed training: rank 0 does the rest
+            return None
 
     callbacks = [hydra.utils.instantiate(c) for c in (cfg.get("callbacks") or {}).values() if c is not None]
+    # mapping the template to every subject is one process on one device, whatever training used
     trainer = hydra.utils.instantiate(cfg.trainer, logger=logger or False, callbacks=callbacks,
-                                      enable_checkpointing=False)
+                                      enable_checkpointing=False, devices=1, strategy="auto", num_nodes=1)
     module = CorrespondenceModule(matcher, cfg.method.name, output_dir, ground_truth_for(dataset), cached=cached)
     trainer.test(module, datamodule=datamodule, verbose=False)
     if cached is None:
