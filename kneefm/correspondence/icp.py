@@ -19,6 +19,15 @@ misalignment and the last level ignores outlying pairs. Point-to-plane (target n
 quadratically near the solution; point-to-point is available for clouds without normals.
 Left/right (medial/lateral) ambiguity of near-symmetric structures is resolved only to the extent
 the geometry differs; ``candidates="identity"`` trusts the scanner frame instead.
+
+Orientation prior (``max_rotation_deg``, default 60°): label maps carry their world frame in the
+affine, and knee MRI is acquired in a standard anatomical orientation, so two subjects differ by
+a rotation of a few tens of degrees at most. A near-symmetric structure (a tibial cartilage plate
+is close to an ellipse; a bone cut by the field of view) fits almost equally well rotated by
+180° about an axis, and the symmetric closest-point score alone picks such a flip for some
+pairs. Candidates whose converged rotation exceeds ``max_rotation_deg`` are therefore ruled
+out (unless every candidate does); ``max_rotation_deg=None`` removes the prior for data of
+arbitrary orientation.
 """
 
 from __future__ import annotations
@@ -111,7 +120,8 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
               source_weights: np.ndarray | None = None, target_weights: np.ndarray | None = None,
               method: str = "point_to_plane", candidates: str = "all",
               distance_fractions: tuple[float, ...] = (0.5, 0.15, 0.05, 0.02), max_iter: int = 30,
-              n_coarse: int = 800, n_fine: int | None = None, seed: int = 0) -> RigidICPResult:
+              n_coarse: int = 800, n_fine: int | None = None, seed: int = 0,
+              max_rotation_deg: float | None = 60.0) -> RigidICPResult:
     """Robust coarse-to-fine rigid ICP of ``source`` onto ``target`` (module docstring).
 
     ``distance_fractions`` × the target's RMS radius are the max-correspondence distances of the
@@ -171,7 +181,12 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
             T = np.asarray(reg.registration_icp(src_sub, dst_sub, dist, T, estimation, criteria).transformation)
         results.append((score(T), T))
     scores = [s for s, _ in results]
-    best = int(np.argmin(scores))
+    allowed = np.ones(len(results), dtype=bool)
+    if max_rotation_deg is not None:
+        allowed = np.array([rotation_angle_deg(T) <= max_rotation_deg for _, T in results])
+        if not allowed.any():
+            allowed[:] = True
+    best = int(np.argmin(np.where(allowed, scores, np.inf)))
     T = results[best][1]
     fine = reg.registration_icp(src_full, dst_full, distances[-1], T, estimation, criteria)
     T_fine = np.asarray(fine.transformation)
@@ -180,6 +195,12 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
         T = T_fine
     return RigidICPResult(transform=T, score=min(s_fine, scores[best]), rmse=float(fine.inlier_rmse),
                           fitness=float(fine.fitness), candidate=best, candidate_scores=scores)
+
+
+def rotation_angle_deg(T: np.ndarray) -> float:
+    """Angle (degrees) of the rotation part of a rigid 4×4 transform: ``arccos((tr R - 1) / 2)``."""
+    c = (np.trace(np.asarray(T)[:3, :3]) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def icp_pointmap(template, subject, **params) -> tuple[np.ndarray, RigidICPResult]:

@@ -45,11 +45,23 @@ def build_matcher(cfg: DictConfig, datamodule: ShapeDataModule, logger, output_d
     return get_matcher(cfg.method.name, **OmegaConf.to_container(cfg.method.params, resolve=True))
 
 
+def code_fingerprint(*modules: str) -> str:
+    """Hash of the source files of packages (a registration computed by other code is not reused)."""
+    import importlib
+
+    digests = []
+    for name in modules:
+        root = Path(importlib.import_module(name).__file__).parent
+        digests += [(str(p.relative_to(root)), p.read_bytes()) for p in sorted(root.rglob("*.py"))]
+    return content_hash(*[f"{n}:{len(b)}".encode() + b for n, b in digests])
+
+
 def registration_key(cfg: DictConfig, datamodule: ShapeDataModule) -> str:
-    """Content key of a registration: data files, structures, template, shapes, method, seed."""
+    """Content key of a registration: data files, structures, template, shapes, method, seed, code."""
     ds = datamodule.dataset
     digests = [_file_digest(ds.subject(i).path) for i in ds.ids]
     return content_hash(digests, datamodule.structures, datamodule.template_id,
+                        code_fingerprint("kneefm.correspondence", "kneefm.models", "kneefm.descriptors"),
                         OmegaConf.to_container(cfg.shape, resolve=True),
                         OmegaConf.to_container(cfg.method, resolve=True),
                         OmegaConf.to_container(cfg.descriptor, resolve=True) if cfg.method.get("uses_descriptors") else None,

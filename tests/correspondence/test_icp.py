@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from kneefm.correspondence.icp import icp_pointmap, rigid_icp, start_candidates
+from kneefm.correspondence.icp import icp_pointmap, rigid_icp, rotation_angle_deg, start_candidates
 from kneefm.errors import KneeFMError
 from synthetic import make, rotation
 
@@ -12,7 +12,8 @@ def test_icp_recovers_rigid_motion(bumpy, angle, method):
     T, v, f = bumpy
     R, t = rotation([0.3, -1.0, 0.6], angle), np.array([25.0, -4.0, 12.0])
     S = make(v @ R.T + t, f)
-    t2s, res = icp_pointmap(T, S, method=method)
+    # beyond the knee-MRI orientation prior (60°) the prior must be switched off
+    t2s, res = icp_pointmap(T, S, method=method, max_rotation_deg=None if angle > 60 else 60.0)
     assert np.abs(res.transform[:3, :3] - R).max() < 1e-3
     assert np.abs(res.transform[:3, 3] - t).max() < 1e-3
     assert np.array_equal(t2s, np.arange(T.n_verts))
@@ -36,3 +37,25 @@ def test_icp_bad_input(bumpy):
         rigid_icp(np.r_[P, [[np.nan, 0, 0]]], P, method="point_to_point")
     with pytest.raises(KneeFMError, match="unknown ICP method"):
         rigid_icp(P, P, method="affine")
+
+
+def test_rotation_angle_of_known_rotations():
+    for angle in (0.0, 10.0, 90.0, 179.0):
+        T = np.eye(4)
+        T[:3, :3] = rotation([0.2, 0.5, -1.0], angle)
+        assert rotation_angle_deg(T) == pytest.approx(angle, abs=1e-6)
+
+
+def test_orientation_prior_rules_out_flips_of_a_symmetric_shape():
+    """An exactly symmetric ellipsoid fits equally well flipped by 180°; the prior keeps the small rotation."""
+    import open3d as o3d
+
+    mesh = o3d.geometry.TriangleMesh.create_sphere(1.0, resolution=30)
+    v = np.asarray(mesh.vertices) * np.array([30.0, 18.0, 3.0])  # a thin plate, like a tibial cartilage
+    f = np.asarray(mesh.triangles)
+    T_shape = make(v, f)
+    R = rotation([0.0, 0.0, 1.0], 8.0)
+    S = make(v @ R.T + np.array([2.0, -3.0, 1.0]), f)
+    res = rigid_icp(T_shape.verts, S.verts, S.normals, max_rotation_deg=60.0)
+    assert rotation_angle_deg(res.transform) < 20.0
+    assert np.abs(res.transform[:3, :3] - R).max() < 1e-2
