@@ -9,6 +9,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - ssm: default
   - _self_
   - experiment: null
 

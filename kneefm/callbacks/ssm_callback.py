@@ -16,6 +16,8 @@ Thin Lightning layer over :func:`kneefm.callbacks.ssm_report.analyse` (all maths
   ``ssm_figures/modes/<key>``;
   hyperparameters (method, structure, ``ssm.fit.reg_weight`` ...) with the summary scalars as
   their metrics, for TensorBoard's HParams tab (a regularisation sweep side by side);
+- on a :class:`KneeFMError` of the analysis (e.g. fewer than 2 training subjects) logs the
+  error and writes ``{"error": ...}`` to ``ssm.json`` without failing the correspondence run;
 - adds the summary scalars to ``trainer.callback_metrics`` (a sweeper's ``optimized_metric``
   may name one, e.g. ``ssm_summary/pca_pdm/generalisation_mm``).
 """
@@ -33,6 +35,7 @@ import pytorch_lightning as pl
 from kneefm.cache import atomic_write_text
 from kneefm.callbacks.ssm_params import SSMParams
 from kneefm.callbacks.ssm_report import SSMAnalysis, analyse, key_metrics
+from kneefm.errors import KneeFMError
 from kneefm.ssm import RegisteredSet
 from kneefm.ssm.multi_structure import PDM_NAME
 from kneefm.structures import STRUCTURES
@@ -69,7 +72,14 @@ class SSMCallback(pl.Callback):
             {s: arrays[f"{s}_points"] for s in STRUCTURES if f"{s}_points" in arrays},
             {s: arrays[f"{s}_template_faces"] for s in STRUCTURES if f"{s}_template_faces" in arrays})
         dataset = getattr(getattr(trainer, "datamodule", None), "dataset", None)
-        self.analysis = analysis = analyse(registered, self.params, dataset if self.params.dice else None)
+        out_dir = Path(getattr(pl_module, "output_dir", None) or trainer.default_root_dir)
+        try:
+            self.analysis = analysis = analyse(registered, self.params, dataset if self.params.dice else None)
+        except KneeFMError as exc:
+            # the correspondence run's outputs stay valid: report the SSM problem, do not fail the run
+            log.error("SSM analysis skipped: %s", exc)
+            atomic_write_text(out_dir / "ssm.json", json.dumps({"error": str(exc)}, indent=1))
+            return
         self.report = report = analysis.report
         metrics = {f"ssm_summary/{k}": v for k, v in key_metrics(report).items()}
 
@@ -91,7 +101,6 @@ class SSMCallback(pl.Callback):
         for tag, v in metrics.items():
             trainer.callback_metrics[tag] = v
 
-        out_dir = Path(getattr(pl_module, "output_dir", None) or trainer.default_root_dir)
         if self.params.save_models:
             save_models(analysis, out_dir / "ssm_models")
         atomic_write_text(out_dir / "ssm.json", json.dumps(report, indent=1, sort_keys=True))

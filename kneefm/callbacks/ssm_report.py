@@ -34,8 +34,9 @@ Steps (the paper's Sec. 2.2 and experiment 4.1):
 
 Scheme-level curves of per-structure schemes combine parts by vertex count: for the mean
 distance ``sum_S n_S d_S / sum_S n_S`` (exactly the pooled mean vertex distance for
-generalisation), each part at ``min(m, c_S)`` modes. Specificity combined this way matches
-each structure to its nearest training structure on its own.
+generalisation), each part at ``min(m, c_S)`` modes (specificity: at the configured counts and at
+the largest kept count). Specificity combined this way matches each structure to its nearest
+training structure on its own; ``specificity_at_kept_mm`` takes every part at its own c_S.
 
 Shapes: registered N subjects x n stacked vertices; aligned_train (N_train, n, 3),
 aligned_test (N_test, n, 3), reconstructions[key] (N_test, n, 3).
@@ -162,6 +163,7 @@ def evaluate_part(model: ShapeModel, part: str, structures, aligned_train: np.nd
                   params: SSMParams) -> tuple[dict, np.ndarray | None]:
     """Compactness, generalisation curve, specificity and the configured fit of one model part.
 
+    Specificity is evaluated at ``min(m, c)`` for ``m`` in ``specificity.n_modes`` and at ``c``.
     Returns ``(entry, fitted (N_test, n, 3) or None)``; distances over the part's own rows.
     """
     names = _part_structures(part, structures)
@@ -182,7 +184,7 @@ def evaluate_part(model: ShapeModel, part: str, structures, aligned_train: np.nd
         entry["fit"] = {"n_modes": int(c), "generalisation_mm": float(d.mean()), "per_subject_mm": _floats(d)}
     t1 = time.perf_counter()
     if params.specificity_n_samples > 0:
-        ms = sorted({m for m in params.specificity_n_modes if m <= c} | {c})
+        ms = sorted({min(int(m), c) for m in params.specificity_n_modes} | {c})
         spec = specificity(model, aligned_train, n_modes=ms, n_samples=params.specificity_n_samples,
                            distribution=params.specificity_distribution, rng=params.specificity_seed,
                            distance=params.distance, structures=names, candidates=params.specificity_candidates)
@@ -218,7 +220,9 @@ def summarise_scheme(parts: dict[str, dict], models: dict[str, ShapeModel], fitt
                       "generalisation_mm": float(d.mean()), "per_structure_mm": per_structure,
                       "per_subject_mm": dict(zip(test_ids, _floats(d)))}
     if all("specificity" in parts[p] for p in parts):
-        ms = sorted(set().union(*[parts[p]["specificity"]["n_modes"] for p in parts]))
+        # at the configured counts m (each part at min(m, c_part)) and at the largest kept count
+        max_c = max(kept_modes.values())
+        ms = sorted({min(int(m), max_c) for m in params.specificity_n_modes} | {max_c})
         lookup = {p: dict(zip(parts[p]["specificity"]["n_modes"], parts[p]["specificity"]["mm"])) for p in parts}
         vals = [float(_combine({p: lookup[p][min(m, kept_modes[p])] for p in parts}, weights, params.distance))
                 for m in ms]
