@@ -1,3 +1,3 @@
 name: shot
 params:
-  radius_rel: 0.06   # support radius as a fraction of sqrt(surface area)
+  radius_rel: 0.10   # support radius / sqrt(surface area); 6% is not repeatable under remeshing (see kneefm.descriptors.neighbourhoods)

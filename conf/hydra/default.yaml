@@ -9,3 +9,4 @@ job:
     override_dirname:
       kv_sep: "="
       item_sep: ","
+      exclude_keys: [paths.data_dir, paths.log_dir, paths.root_dir, data.root]

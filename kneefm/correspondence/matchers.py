@@ -146,7 +146,7 @@ class FunctionalMapMatcher(Matcher):
                  zoomout_k_max: int | None = None, zoomout_step: int = 1, zoomout_k_start: int | None = None,
                  orientation_prior: str | bool = "select", prealign: str = "icp",
                  icp_candidates: str = "all", coord_weight: float = 1.0, normal_weight: float = 0.5,
-                 embed_coord_weight: float = 0.1, embed_normal_weight: float = 0.1,
+                 embed_coord_weight: float = 0.5, embed_normal_weight: float = 0.3,
                  refine_samples: int | None = 1000, standardise: bool = True):
         if refine not in REFINEMENTS:
             raise KneeFMError(f"unknown refinement {refine!r}; choose one of {REFINEMENTS}")

@@ -146,7 +146,7 @@ def shot(shape: Shape, radius: float | None = None, radius_rel: float | None = N
     """SHOT-352 at every vertex, with the other vertices as support (see the module docstring).
 
     ``radius`` is the support radius in mm; otherwise ``radius_rel * sqrt(area)`` (default
-    ``radius_rel`` 0.06). Work is done in chunks of about ``chunk_pairs`` neighbour pairs.
+    ``radius_rel`` 0.10). Work is done in chunks of about ``chunk_pairs`` neighbour pairs.
 
     ``area_weighted=True`` is a mesh variant (not in Tombari et al.): every neighbour's weight in
     the covariance, in the sign votes and in the histogram is multiplied by its lumped vertex

@@ -40,17 +40,20 @@ class CorrespondenceModule(pl.LightningModule):
     ``matcher`` has ``match(template, subject, template_desc, subject_desc) -> MatchResult``
     (``t2s[i]`` = subject vertex matched to template vertex ``i``). ``ground_truth`` (or
     ``None``) has ``map_points(points, src_id, dst_id)``. ``cached`` is a previously written
-    ``registered.npz`` (as a dict) to reuse instead of matching again.
+    ``registered.npz`` (as a dict) to reuse instead of matching again; a new registration is also
+    written to ``cache_file`` for later runs.
     """
 
     def __init__(self, matcher, method_name: str, output_dir: str | Path, ground_truth=None,
-                 cached: dict | None = None, figure_subject: str | None = None):
+                 cached: dict | None = None, figure_subject: str | None = None,
+                 cache_file: str | Path | None = None):
         super().__init__()
         self.matcher = matcher
         self.method_name = method_name
         self.output_dir = Path(output_dir)
         self.ground_truth = ground_truth
         self.cached = cached
+        self.cache_file = cache_file
         self.figure_subject = figure_subject
         self._points: dict[str, dict[str, np.ndarray]] = {}
         self._errors: dict[str, list[dict]] = {}
@@ -133,6 +136,8 @@ class CorrespondenceModule(pl.LightningModule):
         self.registered = registered_arrays(ids, splits, dm.template_id, faces, points)
         self.output_dir.mkdir(parents=True, exist_ok=True)
         write_registered(self.output_dir / "registered.npz", self.registered)
+        if self.cache_file is not None and self.cached is None:  # before any callback can fail
+            write_registered(self.cache_file, self.registered)
         self.metrics = self._summarise()
         self.metrics["subjects"] = {"n": len(ids), "n_test_pairs": len(ids) - 1}
         write_metrics(self.output_dir / "metrics.json", self.metrics)

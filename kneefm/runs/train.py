@@ -17,7 +17,7 @@ import numpy as np
 import pytorch_lightning as pl
 from omegaconf import DictConfig, OmegaConf
 
-from kneefm.cache import atomic_save_npz, content_hash, load_npz
+from kneefm.cache import content_hash, load_npz
 from kneefm.geometry.meshing import MeshingParams
 from kneefm.geometry.pipeline import ShapeParams, _file_digest
 from kneefm.runs.correspondence_module import CorrespondenceModule
@@ -102,10 +102,9 @@ def run(cfg: DictConfig) -> float | None:
     # mapping the template to every subject is one process on one device, whatever training used
     trainer = hydra.utils.instantiate(cfg.trainer, logger=logger or False, callbacks=callbacks,
                                       enable_checkpointing=False, devices=1, strategy="auto", num_nodes=1)
-    module = CorrespondenceModule(matcher, cfg.method.name, output_dir, ground_truth_for(dataset), cached=cached)
+    module = CorrespondenceModule(matcher, cfg.method.name, output_dir, ground_truth_for(dataset), cached=cached,
+                                  cache_file=cache_file)
     trainer.test(module, datamodule=datamodule, verbose=False)
-    if cached is None:
-        atomic_save_npz(cache_file, **module.registered)
     _print_summary(module.metrics)
     value = trainer.callback_metrics.get(cfg.get("optimized_metric", ""))
     return float(value) if value is not None else None

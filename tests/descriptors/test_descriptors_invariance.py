@@ -71,12 +71,15 @@ def test_shot_stable_under_remeshing(bumpy_pair):
     a, b = bumpy_pair
     matched, random = _matched_and_random(shot(a, radius_rel=0.1), shot(b, radius_rel=0.1), a, b)
     assert matched > 0.6 and abs(random) < 0.1, (matched, random)
-    # at the default radius (6 %) on these coarse meshes (~1500 / 2500 vertices), the sign of the LRF
-    # x axis is close to a tie on smooth patches, so stability is weaker but still clear
+    # at 6 % on these coarse meshes (~1500 / 2500 vertices), the sign of the LRF x axis is close
+    # to a tie on smooth patches, so stability is much weaker (why the default is 10 %)
     with pytest.warns(RuntimeWarning, match="fewer than 5 neighbours"):
-        da = shot(a)
-    matched, random = _matched_and_random(da, shot(b), a, b)
-    assert matched > random + 0.2, (matched, random)
+        da = shot(a, radius_rel=0.06)
+    matched6, random6 = _matched_and_random(da, shot(b, radius_rel=0.06), a, b)
+    assert matched6 > random6 + 0.2, (matched6, random6)
+    assert matched > matched6 + 0.2
+    # the default radius is the stable one
+    np.testing.assert_array_equal(shot(a), shot(a, radius_rel=0.1))
 
 
 def test_hks_stable_under_remeshing(bumpy_pair):
