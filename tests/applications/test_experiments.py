@@ -64,8 +64,8 @@ def test_mode_instances_and_grid():
     np.testing.assert_allclose(inst[:, 1], np.broadcast_to(m.mean.reshape(-1, 3), inst[:, 1].shape))
     np.testing.assert_allclose(np.linalg.norm((inst[0, 2] - inst[0, 1]).ravel()), np.sqrt(m.eigenvalues[0]))
     assert list(fig09_table1_specificity.mode_grid(5, True)) == [1, 2, 3, 4, 5]
-    g = fig09_table1_specificity.mode_grid(100, True)
-    assert g[0] == 1 and g[-1] == 100 and len(g) <= 8
+    g = fig09_table1_specificity.mode_grid(100, False)
+    assert g[0] == 1 and g[-1] == 100 and len(g) <= 11 and (np.diff(g) > 0).all()
 
 
 def test_timing_rows_sum_structures():

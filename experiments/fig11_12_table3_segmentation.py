@@ -1,0 +1,116 @@
+"""Figs. 11-12 and Table 3: SSM-based regularisation of automatic segmentations (paper 4.2).
+
+For each test subject: meshes of its automatic segmentation (``<data-root>/autoseg``), pose +
+shape fit of the PCA and RPCA PDMs, exact (w = 0) and regularised (MAP form, ``--reg-weight``
+mm^2, the noise variance of the posterior-shape-model reading), voxelised on the subject's grid,
+the paper's three refinement steps; Dice and Hausdorff of the initial ``M_S`` and refined ``M_R``
+masks against the ground truth. Fig. 11 analogue: slices of GT / autoseg / refined; Fig. 12
+analogue: box plots before vs after per structure; Table 3: mean ± sd and fitting time.
+
+    python experiments/fig11_12_table3_segmentation.py [--data-root D] [--runs ...] [--method icp]
+        [--reg-weight W] [--quick] [--n-test K]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    from experiments import common as C
+except ImportError:
+    import common as C
+
+from kneefm.applications import regularise_segmentation, segmentation_meshes
+from kneefm.evaluation import structure_metrics
+from kneefm.geometry.meshing import MeshingParams
+from kneefm.progress import progress
+
+COLOURS = {0: (0, 0, 0), 1: (0.9, 0.85, 0.7), 2: (0.2, 0.6, 1.0), 3: (0.7, 0.9, 0.6), 4: (1.0, 0.3, 0.3),
+           5: (1.0, 0.7, 0.1)}
+
+
+def colour(labels2d: np.ndarray) -> np.ndarray:
+    out = np.zeros(labels2d.shape + (3,))
+    for v, c in COLOURS.items():
+        out[labels2d == v] = c
+    return out
+
+
+def subject_rows(models: dict, seg, gt, labels: dict, configs, meshing) -> tuple[list[dict], dict]:
+    """Metrics of M_S and of M_R for each (ssm, fit) configuration on one subject."""
+    init = structure_metrics(seg.labels, gt.labels, labels, gt.affine)
+    rows = [{"config": "initial", "structure": s, "dice": v["dice"], "hausdorff": v["hausdorff"], "seconds": 0.0}
+            for s, v in init.items()]
+    meshes, skipped = segmentation_meshes(seg.labels, seg.affine, labels, meshing)
+    refined = {}
+    for ssm, name, w in configs:
+        res = regularise_segmentation(models[ssm], seg.labels, seg.affine, labels, reg_weight=w, meshes=meshes)
+        refined[f"{ssm}-{name}"] = res.refined_labels
+        met = structure_metrics(res.refined_labels, gt.labels, labels, gt.affine)
+        rows += [{"config": f"{ssm}-{name}", "structure": s, "dice": v["dice"], "hausdorff": v["hausdorff"],
+                  "seconds": res.fit.seconds, "skipped": ",".join(skipped)} for s, v in met.items()]
+    return rows, refined
+
+
+def main(argv=None):
+    p = C.parser("fig11_12_table3_segmentation", __doc__)
+    p.add_argument("--method", default=None, help="correspondence method of the SSMs (default: fmnet, else icp)")
+    p.add_argument("--reg-weight", type=float, default=C.DEFAULT_REG_WEIGHT, help="w of the regularised (MAP) fit, mm^2")
+    args = C.finish_args(p.parse_args(argv))
+    runs = C.resolve_runs(args)
+    method = args.method or C.pick_method(runs)
+    ds = C.load_dataset(args.data_root)
+    reg = C.load_registered(str(runs[method]))
+    models = {ssm: C.shape_models(str(runs[method]), ssm)[0]["all"] for ssm in ("pca", "rpca")}
+    configs = [(ssm, name, w) for ssm in ("pca", "rpca") for name, w in (("exact", 0.0), ("regularised", args.reg_weight))]
+    meshing = MeshingParams()
+    rows, example = [], None
+    for i in progress(C.test_indices(reg, args.n_test), "segmentation regularisation"):
+        sid = reg.subject_ids[i]
+        if ds.subject(sid).autoseg_path is None:
+            C.log.warning("subject %s has no autoseg; skipped", sid)
+            continue
+        seg, gt = ds.read(sid, "autoseg"), ds.read(sid)
+        r, refined = subject_rows(models, seg, gt, ds.labels, configs, meshing)
+        rows += [{"subject": sid, **x} for x in r]
+        if example is None:
+            example = (sid, gt, seg, refined)
+    C.write_table(args.out, "fig11_12_per_subject", rows)
+    confs = ["initial"] + [f"{s}-{n}" for s, n, _ in configs]
+    table = []
+    for cf in confs:
+        row = {"config": cf}
+        for s in C.STRUCTURES:
+            sel = [r for r in rows if r["config"] == cf and r["structure"] == s]
+            row[f"{s} Dice"] = C.mean_sd([r["dice"] for r in sel])
+            row[f"{s} HD"] = C.mean_sd([r["hausdorff"] for r in sel])
+        row["fit seconds"] = C.mean_sd([r["seconds"] for r in rows if r["config"] == cf and r["structure"] == "FB"])
+        table.append(row)
+    C.write_table(args.out, "table3_segmentation", table,
+                  f"Table 3: initial vs refined masks ({C.METHOD_LABELS.get(method, method)} SSMs, w={args.reg_weight})")
+    plt = C.plt()
+    for metric, fname in (("dice", "fig11_dice_boxplot"), ("hausdorff", "fig12_hausdorff_boxplot")):
+        fig, axes = plt.subplots(1, 5, figsize=(18, 3.8))
+        for ax, s in zip(axes, C.STRUCTURES):
+            data = [[r[metric] for r in rows if r["config"] == cf and r["structure"] == s and np.isfinite(r[metric])]
+                    for cf in confs]
+            ax.boxplot(data)
+            ax.set_xticks(range(1, len(confs) + 1), confs, rotation=60, fontsize=7)
+            ax.set_title(s)
+        axes[0].set_ylabel(metric)
+        C.save_figure(fig, args.out, fname)
+    if example is not None:
+        sid, gt, seg, refined = example
+        k = int(np.argmax(((gt.labels == 2) | (gt.labels == 4)).sum((1, 2))))   # sagittal slice through cartilage
+        panels = [("ground truth", gt.labels), ("automatic", seg.labels)] + list(refined.items())
+        fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4))
+        for ax, (title, lab) in zip(axes, panels):
+            ax.imshow(np.rot90(colour(lab[k])))
+            ax.set_title(title, fontsize=9)
+            ax.axis("off")
+        fig.suptitle(f"{sid}, slice x={k}")
+        C.save_figure(fig, args.out, "fig11_slices")
+
+
+if __name__ == "__main__":
+    main()
