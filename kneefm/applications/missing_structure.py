@@ -26,7 +26,7 @@ import numpy as np
 
 from kneefm.applications.posterior import posterior_shape
 from kneefm.errors import KneeFMError
-from kneefm.ssm.fitting import fit_shape
+from kneefm.ssm.fitting import fit_shape, observed_points
 from kneefm.ssm.gpa import procrustes_align
 from kneefm.ssm.model import ShapeModel
 
@@ -42,21 +42,6 @@ class MissingPrediction:
     vertex_std: np.ndarray | None = None   # (n,) posterior RMS uncertainty (mm), posterior only
 
 
-def _observed_target(model: ShapeModel, target: np.ndarray, observed) -> tuple[np.ndarray, np.ndarray, list]:
-    names = [observed] if isinstance(observed, str) else list(observed)
-    if not names:
-        raise KneeFMError("at least one structure must be observed")
-    rows = model.vertex_rows(names)
-    y = np.asarray(target, dtype=np.float64)
-    if y.ndim != 2 or y.shape[1] != 3:
-        raise KneeFMError(f"target must be (n, 3) points, got {y.shape}")
-    if y.shape[0] == model.n_points and len(rows) != model.n_points:
-        y = y[rows]
-    if y.shape[0] != len(rows):
-        raise KneeFMError(f"target has {y.shape[0]} points; observed {tuple(names)} have {len(rows)}")
-    return y, rows, names
-
-
 def predict_missing(model: ShapeModel, target: np.ndarray, observed, reg_weight: float = 0.0,
                     form: str = "map", n_modes: int | None = None, pose: bool = True,
                     max_iter: int = 30, tol: float = 1e-6) -> MissingPrediction:
@@ -64,7 +49,7 @@ def predict_missing(model: ShapeModel, target: np.ndarray, observed, reg_weight:
 
     ``pose=False`` takes the target as already in the model frame (no rigid alignment).
     """
-    y, rows, names = _observed_target(model, target, observed)
+    y, rows, names = observed_points(model, target, observed)
     rot, trans = np.eye(3), np.zeros(3)
     b = np.zeros(model.n_modes if n_modes is None else int(n_modes))
     prev, it = np.inf, 0
@@ -87,7 +72,7 @@ def predict_missing_posterior(model: ShapeModel, target: np.ndarray, observed, n
     """Posterior shape model prediction: the posterior mean (= MAP fit with ``reg_weight =
     noise_var``) in the estimated pose, with the per-vertex posterior RMS uncertainty."""
     pred = predict_missing(model, target, observed, noise_var, "map", n_modes, pose, max_iter, tol)
-    y, rows, names = _observed_target(model, target, observed)
+    y, rows, names = observed_points(model, target, observed)
     post = posterior_shape(model, (y - pred.translation) @ pred.rotation, names, noise_var, n_modes)
     pts = post.mean @ pred.rotation.T + pred.translation
     rms = float(np.sqrt(np.mean(np.sum((pts[rows] - y) ** 2, axis=1))))

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kneefm.errors import KneeFMError
+from kneefm.ssm.fitting import observed_system
 from kneefm.ssm.model import ShapeModel
 
 
@@ -99,27 +100,10 @@ def posterior_shape(model: ShapeModel, target: np.ndarray, observed=None, noise_
     """
     if not np.isfinite(noise_var) or noise_var <= 0:
         raise KneeFMError(f"noise_var (sigma^2, mm^2) must be a positive number, got {noise_var}")
-    names = model.structures if observed is None else ([observed] if isinstance(observed, str) else list(observed))
-    rows = model.vertex_rows(names)
-    y = np.asarray(target, dtype=np.float64)
-    if y.ndim != 2 or y.shape[1] != 3:
-        raise KneeFMError(f"target must be (n, 3) points, got {y.shape}")
-    if y.shape[0] == model.n_points and len(rows) != model.n_points:
-        y = y[rows]
-    if y.shape[0] != len(rows):
-        raise KneeFMError(f"target has {y.shape[0]} points; observed structures {tuple(names)} have {len(rows)}")
-    if not np.isfinite(y).all():
-        raise KneeFMError("target contains NaN or inf")
-    c = model.n_modes if n_modes is None else int(n_modes)
-    if not 1 <= c <= model.n_modes:
-        raise KneeFMError(f"n_modes must be in 1..{model.n_modes}, got {n_modes}")
+    a, z, y, rows, c = observed_system(model, target, observed, weighted=True, n_modes=n_modes)
     lam = model.eigenvalues[:c]
     if (lam <= 0).any():
         raise KneeFMError("the posterior needs positive eigenvalues (drop zero-variance modes)")
-    idx = (3 * rows[:, None] + np.arange(3)).reshape(-1)
-    sw = np.sqrt(model.omega[idx])
-    a = model.modes[idx, :c] * sw[:, None]
-    z = (y.reshape(-1) - model.mean[idx]) * sw
     h = a.T @ a + noise_var * np.diag(1.0 / lam)
     h_inv = np.linalg.inv(h)
     h_inv = 0.5 * (h_inv + h_inv.T)

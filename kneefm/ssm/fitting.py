@@ -65,8 +65,15 @@ class PoseShapeFit:
     converged: bool
 
 
-def _observed_system(model: ShapeModel, target: np.ndarray, observed, weighted: bool, n_modes: int | None):
+def observed_points(model: ShapeModel, target: np.ndarray, observed=None) -> tuple[np.ndarray, np.ndarray, list]:
+    """The observed rows of a target: ``(y_obs (m, 3), model vertex rows (m,), structure names)``.
+
+    ``target`` is either the full ``(n, 3)`` instance (the observed rows are picked out) or just
+    the observed structures' points in model order. ``observed`` = structure name(s), None = all.
+    """
     names = model.structures if observed is None else ([observed] if isinstance(observed, str) else list(observed))
+    if not names:
+        raise KneeFMError("at least one structure must be observed")
     rows = model.vertex_rows(names)
     y = np.asarray(target, dtype=np.float64)
     if y.ndim != 2 or y.shape[1] != 3:
@@ -78,6 +85,15 @@ def _observed_system(model: ShapeModel, target: np.ndarray, observed, weighted: 
                           f"{len(rows)} (full model: {model.n_points})")
     if not np.isfinite(y).all():
         raise KneeFMError("target contains NaN or inf")
+    return y, rows, names
+
+
+def observed_system(model: ShapeModel, target: np.ndarray, observed, weighted: bool, n_modes: int | None):
+    """Linear system of the observed rows: ``a = sqrt(Omega) P_obs[:, :c]``, ``z = sqrt(Omega)(y - mean)``.
+
+    Shapes: -> a (3m, c), z (3m,), y (m, 3), rows (m,), c.
+    """
+    y, rows, _ = observed_points(model, target, observed)
     c = model.n_modes if n_modes is None else int(n_modes)
     if not 1 <= c <= model.n_modes:
         raise KneeFMError(f"n_modes must be in 1..{model.n_modes}, got {n_modes}")
@@ -104,7 +120,7 @@ def paper_log_penalty(b: np.ndarray, eigenvalues: np.ndarray, reg_weight: float)
 def map_coefficients(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: float = 0.0,
                      weighted: bool = True, n_modes: int | None = None) -> np.ndarray:
     """Closed form ``(A^T A + w Lambda^{-1})^{-1} A^T z`` (``w = 0``: least squares). Shapes: -> (c,)."""
-    a, z, _, _, c = _observed_system(model, target, observed, weighted, n_modes)
+    a, z, _, _, c = observed_system(model, target, observed, weighted, n_modes)
     if reg_weight == 0:
         return np.linalg.lstsq(a, z, rcond=None)[0]
     return np.linalg.solve(a.T @ a + reg_weight * np.diag(1.0 / model.eigenvalues[:c]), a.T @ z)
@@ -121,7 +137,7 @@ def fit_shape(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: 
         raise KneeFMError(f"reg_weight must be >= 0, got {reg_weight}")
     if form not in FORMS:
         raise KneeFMError(f"form must be one of {FORMS}, got {form!r}")
-    a, z, y, rows, c = _observed_system(model, target, observed, weighted, n_modes)
+    a, z, y, rows, c = observed_system(model, target, observed, weighted, n_modes)
     if reg_weight == 0:
         return _result(model, np.linalg.lstsq(a, z, rcond=None)[0], y, rows)
     lam = model.eigenvalues[:c]
