@@ -137,6 +137,23 @@ def pick_method(runs: dict[str, Path], preferred=("fmnet", "icp", "fm_optimizati
 
 
 @functools.lru_cache(maxsize=8)
+def add_prediction_args(p: argparse.ArgumentParser, reg_weight: bool = True) -> argparse.ArgumentParser:
+    """``--method``, ``--scheme`` (and ``--reg-weight``) shared by the missing-structure experiments."""
+    p.add_argument("--method", default=None)
+    p.add_argument("--scheme", default="somos", choices=("somos", "pdm", "independent"))
+    if reg_weight:
+        p.add_argument("--reg-weight", type=float, default=DEFAULT_REG_WEIGHT, help="w of the MAP fit, mm^2")
+    return p
+
+
+def method_run(args) -> tuple[dict[str, Path], str, RegisteredSet, np.ndarray]:
+    """The runs, the chosen method, its registered set and stacked points ``(N, n, 3)``."""
+    runs = resolve_runs(args)
+    method = args.method or pick_method(runs)
+    reg = load_registered(str(runs[method]))
+    return runs, method, reg, reg.stack()[0]
+
+
 def load_registered(path: str) -> RegisteredSet:
     return RegisteredSet.load(path)
 

@@ -66,14 +66,10 @@ def ranked_subjects(models: dict, pts: np.ndarray, idx: np.ndarray, n: int | Non
 
 def main(argv=None):
     p = C.parser("fig13_regularisation_sweep", __doc__)
-    p.add_argument("--method", default=None)
-    p.add_argument("--scheme", default="somos", choices=("somos", "pdm", "independent"))
+    C.add_prediction_args(p, reg_weight=False)
     args = C.finish_args(p.parse_args(argv))
-    runs = C.resolve_runs(args)
-    method = args.method or C.pick_method(runs)
+    runs, method, reg, pts = C.method_run(args)
     ds = C.load_dataset(args.data_root)
-    reg = C.load_registered(str(runs[method]))
-    pts, _ = reg.stack()
     weights = WEIGHTS_QUICK if args.quick else WEIGHTS
     n = args.n_test if args.n_test is not None else 10
     rows = []

@@ -24,15 +24,10 @@ from kneefm.progress import progress
 
 def main(argv=None):
     p = C.parser("fig14_prediction_vs_reconstruction", __doc__)
-    p.add_argument("--method", default=None)
-    p.add_argument("--scheme", default="somos", choices=("somos", "pdm", "independent"))
-    p.add_argument("--reg-weight", type=float, default=C.DEFAULT_REG_WEIGHT, help="w of the MAP fit, mm^2")
+    C.add_prediction_args(p)
     args = C.finish_args(p.parse_args(argv))
-    runs = C.resolve_runs(args)
-    method = args.method or C.pick_method(runs)
+    runs, method, reg, pts = C.method_run(args)
     ds = C.load_dataset(args.data_root)
-    reg = C.load_registered(str(runs[method]))
-    pts, _ = reg.stack()
     rows = []
     for ssm in ("pca", "rpca"):
         models = C.shape_models(str(runs[method]), ssm, args.scheme)[0]

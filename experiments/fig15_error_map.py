@@ -35,14 +35,9 @@ def error_maps(models: dict, pts: np.ndarray, idx, weight: float) -> dict[str, d
 
 def main(argv=None):
     p = C.parser("fig15_error_map", __doc__)
-    p.add_argument("--method", default=None)
-    p.add_argument("--scheme", default="somos", choices=("somos", "pdm", "independent"))
-    p.add_argument("--reg-weight", type=float, default=C.DEFAULT_REG_WEIGHT, help="w of the MAP fit, mm^2")
+    C.add_prediction_args(p)
     args = C.finish_args(p.parse_args(argv))
-    runs = C.resolve_runs(args)
-    method = args.method or C.pick_method(runs)
-    reg = C.load_registered(str(runs[method]))
-    pts, _ = reg.stack()
+    runs, method, reg, pts = C.method_run(args)
     models = C.shape_models(str(runs[method]), "pca", args.scheme)[0]
     idx = list(progress(C.test_indices(reg, args.n_test), "fig15"))
     maps = error_maps(models, pts, idx, args.reg_weight)
