@@ -119,3 +119,31 @@ def test_fmnet_ddp_with_two_cpu_processes(tmp_path):
     run = _run_dir(tmp_path, "fmnet_TCL")
     assert (run / "checkpoints" / "TCL" / "last.ckpt").exists()
     assert np.load(run / "registered.npz")["TCL_points"].shape[0] == 5
+
+
+@pytest.mark.slow
+def test_fmnet_runs_are_reproducible_from_their_seed_and_resume_from_a_checkpoint(tmp_path):
+    base = ["method=fmnet", "structure=TCL", *FMNET_TINY, "model.val_check_interval=3", "reuse_registration=false",
+            "callbacks.ssm=null"]
+    args = [*base, "model.max_steps=6"]
+    first = _train(tmp_path, *args)
+    assert first.returncode == 0, first.stderr[-3000:]
+    run1 = _run_dir(tmp_path, "fmnet_TCL")
+    second = _train(tmp_path, *args)
+    assert second.returncode == 0, second.stderr[-3000:]
+    run2 = _run_dir(tmp_path, "fmnet_TCL")
+    assert run1 != run2
+    np.testing.assert_array_equal(np.load(run1 / "registered.npz")["TCL_points"],
+                                  np.load(run2 / "registered.npz")["TCL_points"])
+    import torch
+
+    w1 = torch.load(run1 / "checkpoints" / "TCL" / "last.ckpt", weights_only=False)["state_dict"]
+    w2 = torch.load(run2 / "checkpoints" / "TCL" / "last.ckpt", weights_only=False)["state_dict"]
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    # resume: continue the first run's training from its last checkpoint up to 9 steps
+    resumed = _train(tmp_path, *base, "model.max_steps=9",
+                     f"model.ckpt_path={run1 / 'checkpoints' / 'TCL' / 'last.ckpt'}")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    run3 = _run_dir(tmp_path, "fmnet_TCL")
+    ckpt = torch.load(run3 / "checkpoints" / "TCL" / "last.ckpt", weights_only=False)
+    assert ckpt["global_step"] == 9

@@ -117,12 +117,29 @@ def paper_log_penalty(b: np.ndarray, eigenvalues: np.ndarray, reg_weight: float)
                  + 0.5 * np.sum(b ** 2 / lam))
 
 
+def least_squares_coefficients(a: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``argmin_b ||a b - z||``: normal equations ``(a^T a) b = a^T z`` (Cholesky, O(m c^2)), falling
+    back to the SVD solution when ``a^T a`` is singular or badly conditioned (cond > 1e10).
+
+    Shapes: a (3m, c), z (3m,) -> (c,).
+    """
+    ata = a.T @ a
+    try:
+        if np.linalg.cond(ata) < 1e10:
+            from scipy.linalg import cho_factor, cho_solve
+
+            return cho_solve(cho_factor(ata), a.T @ z)
+    except np.linalg.LinAlgError:
+        pass
+    return np.linalg.lstsq(a, z, rcond=None)[0]
+
+
 def map_coefficients(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: float = 0.0,
                      weighted: bool = True, n_modes: int | None = None) -> np.ndarray:
     """Closed form ``(A^T A + w Lambda^{-1})^{-1} A^T z`` (``w = 0``: least squares). Shapes: -> (c,)."""
     a, z, _, _, c = observed_system(model, target, observed, weighted, n_modes)
     if reg_weight == 0:
-        return np.linalg.lstsq(a, z, rcond=None)[0]
+        return least_squares_coefficients(a, z)
     return np.linalg.solve(a.T @ a + reg_weight * np.diag(1.0 / model.eigenvalues[:c]), a.T @ z)
 
 
@@ -139,7 +156,7 @@ def fit_shape(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: 
         raise KneeFMError(f"form must be one of {FORMS}, got {form!r}")
     a, z, y, rows, c = observed_system(model, target, observed, weighted, n_modes)
     if reg_weight == 0:
-        return _result(model, np.linalg.lstsq(a, z, rcond=None)[0], y, rows)
+        return _result(model, least_squares_coefficients(a, z), y, rows)
     lam = model.eigenvalues[:c]
     if (lam <= 0).any():
         raise KneeFMError("regularised fitting needs positive eigenvalues")
