@@ -8,7 +8,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	$(PY) train.py method=icp structure=FC
+	$(PY) train.py method=fmnet structure=FC
 
 test: setup
 	$(PY) -m pytest -q
@@ -18,6 +18,9 @@ test-fast: setup
 
 benchmark: setup
 	$(PY) experiments/benchmark.py
+
+experiments: setup
+	$(PY) experiments/run_all.py
 
 tensorboard: setup
 	$(VENV)/bin/tensorboard --logdir logs
