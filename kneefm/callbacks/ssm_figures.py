@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kneefm.runs.figures import _figure_to_array
+from kneefm.plotting import figure_to_array
 from kneefm.ssm import ShapeModel
 
 _COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray")
@@ -59,7 +59,7 @@ def curves_figure(report: dict, title: str = "") -> np.ndarray:
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    return _figure_to_array(fig)
+    return figure_to_array(fig)
 
 
 def correlation_figure(matrix: np.ndarray, names, title: str = "mean canonical correlation") -> np.ndarray:
@@ -77,7 +77,7 @@ def correlation_figure(matrix: np.ndarray, names, title: str = "mean canonical c
     fig.colorbar(im, ax=ax, fraction=0.046)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    return _figure_to_array(fig)
+    return figure_to_array(fig)
 
 
 def mode_instances(model: ShapeModel, mode: int, sds) -> np.ndarray:
@@ -129,7 +129,7 @@ def modes_figure(rows: list[tuple[str, ShapeModel, list[str], int]], sds, max_po
     if title:
         fig.suptitle(title, fontsize=10)
     fig.subplots_adjust(left=0.05, right=0.95, top=0.9 if title else 0.95, bottom=0.02, wspace=0.0, hspace=0.05)
-    return _figure_to_array(fig)
+    return figure_to_array(fig)
 
 
 def modes_rows(key: str, models: dict[str, ShapeModel], n_modes: int) -> list[tuple[str, ShapeModel, list[str], int]]:

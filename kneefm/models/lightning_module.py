@@ -28,20 +28,9 @@ def fmap_image(C: np.ndarray, title: str = "functional map C") -> torch.Tensor:
     Shapes:
         C (k_dst, k_src) -> (3, H, W) uint8
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from kneefm.plotting import matrix_image
 
-    fig = Figure(figsize=(4, 3.6), dpi=80)
-    canvas = FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    lim = float(np.abs(C).max()) or 1.0
-    im = ax.imshow(C, cmap="RdBu_r", vmin=-lim, vmax=lim)
-    ax.set_title(title)
-    ax.set_xlabel("source basis index")
-    ax.set_ylabel("target basis index")
-    fig.colorbar(im, ax=ax)
-    canvas.draw()
-    rgb = np.asarray(canvas.buffer_rgba())[..., :3]
+    rgb = matrix_image(C, title, xlabel="source basis index", ylabel="target basis index")
     return torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))
 
 

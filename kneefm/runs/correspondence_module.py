@@ -26,7 +26,8 @@ import pytorch_lightning as pl
 
 from kneefm.evaluation.correspondence_error import (correspondence_errors, gt_fmap_floor, pck_curve,
                                                     summarise_errors)
-from kneefm.runs.figures import correspondence_figure, matrix_figure
+from kneefm.plotting import matrix_image
+from kneefm.runs.figures import correspondence_figure
 from kneefm.runs.outputs import registered_arrays, write_metrics, write_registered
 
 log = logging.getLogger(__name__)
@@ -125,7 +126,7 @@ class CorrespondenceModule(pl.LightningModule):
         experiment.add_image(f"correspondence/{structure}", img, 0, dataformats="HWC")
         C = getattr(result, "C", None) if result is not None else None
         if C is not None:
-            experiment.add_image(f"fmap/{structure}", matrix_figure(C, f"C {structure}"), 0, dataformats="HWC")
+            experiment.add_image(f"fmap/{structure}", matrix_image(C, f"C {structure}"), 0, dataformats="HWC")
 
     def on_test_epoch_end(self) -> None:
         dm = self.data

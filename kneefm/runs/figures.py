@@ -1,17 +1,10 @@
-"""Figures logged to TensorBoard: colour-coded correspondences and functional-map matrices."""
+"""Figures logged to TensorBoard: colour-coded correspondences."""
 
 from __future__ import annotations
 
 import numpy as np
 
-
-def _figure_to_array(fig) -> np.ndarray:
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
-    return img
+from kneefm.plotting import figure_to_array
 
 
 def position_colours(points: np.ndarray) -> np.ndarray:
@@ -47,19 +40,4 @@ def correspondence_figure(template_verts: np.ndarray, subject_verts: np.ndarray,
         ax.view_init(elev=20, azim=-60)
     if title:
         fig.suptitle(title)
-    return _figure_to_array(fig)
-
-
-def matrix_figure(matrix: np.ndarray, title: str = "") -> np.ndarray:
-    """A signed matrix (e.g. a functional map C) as an image: (H, W, 3) uint8."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(4, 4), dpi=80)
-    vmax = float(np.abs(matrix).max()) or 1.0
-    im = ax.imshow(matrix, cmap="RdBu_r", vmin=-vmax, vmax=vmax)
-    fig.colorbar(im, ax=ax, fraction=0.046)
-    ax.set_title(title)
-    return _figure_to_array(fig)
+    return figure_to_array(fig)
