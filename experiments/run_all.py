@@ -26,10 +26,15 @@ EXPERIMENTS = ("table2_timing", "fig04_cca", "fig06_modes", "fig08_compactness",
 METHODS = ("icp", "fm_procrustes", "fm_optimization", "fmnet")
 
 
+#: quick mode: FMNet on fewer training subjects / steps than ``experiment=fmnet_quick`` (five structures
+#: are trained one after the other here), and no SSM callback (the experiments build their own SSMs)
+QUICK_FMNET = ["experiment=fmnet_quick", "model.n_train_subjects=6", "model.max_steps=30", "model.val_check_interval=15"]
+
+
 def train_command(method: str, quick: bool, overrides: list[str]) -> list[str]:
-    cmd = [sys.executable, str(ROOT / "train.py"), f"method={method}", "structure=all"]
+    cmd = [sys.executable, str(ROOT / "train.py"), f"method={method}", "structure=all", "callbacks.ssm=null"]
     if quick:
-        cmd += ["experiment=fmnet_quick"] if method == "fmnet" else ["data.n_subjects=20"]
+        cmd += QUICK_FMNET if method == "fmnet" else ["data.n_subjects=20"]
     return cmd + overrides
 
 
