@@ -9,6 +9,8 @@ at any time. Files are written atomically (see :mod:`kneefm.cache`).
 from __future__ import annotations
 
 import hashlib
+import os
+from functools import lru_cache
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -28,7 +30,15 @@ class ShapeParams:
     source: str = "images"  # or "autoseg"
 
 
-def _file_digest(path: str) -> str:
+def file_digest(path: str) -> str:
+    """SHA-256 of a file's bytes, memoised on (path, size, mtime): every structure's shape key and
+    the registration key of a run need the digests of the same label maps."""
+    st = os.stat(path)
+    return _digest(str(path), st.st_size, st.st_mtime_ns)
+
+
+@lru_cache(maxsize=4096)
+def _digest(path: str, size: int, mtime_ns: int) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -39,7 +49,7 @@ def _file_digest(path: str) -> str:
 def _shape_key(dataset, subject_id: str, structure: str, params: ShapeParams) -> str:
     sub = dataset.subject(subject_id)
     path = sub.path if params.source == "images" else sub.autoseg_path
-    return content_hash(_file_digest(path), structure, dataset.labels, dataset.split_tibial_cartilage,
+    return content_hash(file_digest(path), structure, dataset.labels, dataset.split_tibial_cartilage,
                         dataset.knee_side, asdict(params))
 
 

@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from kneefm.cache import content_hash, load_npz
 from kneefm.geometry.meshing import MeshingParams
-from kneefm.geometry.pipeline import ShapeParams, _file_digest
+from kneefm.geometry.pipeline import ShapeParams, file_digest
 from kneefm.runs.correspondence_module import CorrespondenceModule
 from kneefm.runs.datasets import build_dataset, ground_truth_for
 from kneefm.runs.shape_data import DescriptorSpec, ShapeDataModule
@@ -59,7 +59,7 @@ def code_fingerprint(*modules: str) -> str:
 def registration_key(cfg: DictConfig, datamodule: ShapeDataModule) -> str:
     """Content key of a registration: data files, structures, template, shapes, method, seed, code."""
     ds = datamodule.dataset
-    digests = [_file_digest(ds.subject(i).path) for i in ds.ids]
+    digests = [file_digest(ds.subject(i).path) for i in ds.ids]
     return content_hash(digests, datamodule.structures, datamodule.template_id,
                         code_fingerprint("kneefm.correspondence", "kneefm.models", "kneefm.descriptors"),
                         OmegaConf.to_container(cfg.shape, resolve=True),
