@@ -51,7 +51,7 @@ class ShapeDataModule(pl.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         if self.shapes:
             return
-        self.template_id = choose_template(self.dataset, self.requested_template)
+        self.template_id = choose_template(self.dataset, self.requested_template, self.cache_dir)
         log.info("template subject: %s", self.template_id)
         self.shapes = prepare_shapes(self.dataset, self.dataset.ids, self.structures, self.shape_params,
                                      self.cache_dir, n_jobs=self.n_jobs)

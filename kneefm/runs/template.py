@@ -36,8 +36,20 @@ def label_map_features(dataset: LabelMapFolder, subject_id: str) -> np.ndarray:
     return np.asarray(feats)
 
 
-def choose_template(dataset: LabelMapFolder, requested: str = "auto") -> str:
-    """The configured template id, or the training subject closest to the median (see module doc)."""
+def cached_label_map_features(dataset: LabelMapFolder, subject_id: str, cache_dir=None) -> np.ndarray:
+    """:func:`label_map_features`, cached by the label map's content and the label mapping."""
+    from kneefm.cache import cached_npz, content_hash
+    from kneefm.geometry.pipeline import file_digest
+
+    key = "template_features_" + content_hash(file_digest(dataset.subject(subject_id).path), dataset.labels,
+                                              dataset.split_tibial_cartilage, dataset.knee_side)
+    return cached_npz(cache_dir, key, lambda: {"f": label_map_features(dataset, subject_id)})["f"]
+
+
+def choose_template(dataset: LabelMapFolder, requested: str = "auto", cache_dir=None) -> str:
+    """The configured template id, or the training subject closest to the median (see module doc).
+
+    ``cache_dir``: where the per-subject features are cached (None: recompute)."""
     train = dataset.split_ids("train")
     if requested != "auto":
         if requested not in dataset.ids:
@@ -45,7 +57,10 @@ def choose_template(dataset: LabelMapFolder, requested: str = "auto") -> str:
         return requested
     if not train:
         raise KneeFMError("the dataset has no training subjects to take a template from", path=dataset.root)
-    feats = np.stack([label_map_features(dataset, sid) for sid in train])
+    from pathlib import Path
+
+    cache = Path(cache_dir) / "template" if cache_dir else None
+    feats = np.stack([cached_label_map_features(dataset, sid, cache) for sid in train])
     keep = np.all(np.isfinite(feats), axis=0)
     feats = feats[:, keep]
     z = (feats - feats.mean(0)) / np.maximum(feats.std(0), 1e-12)
