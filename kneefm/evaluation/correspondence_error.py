@@ -8,8 +8,8 @@ is where template vertex ``i`` truly lies on the subject (world mm; for phantoms
 * geodesic: the true point is snapped to its nearest subject vertex ``g_i``; the error is the
   heat-method geodesic distance ``d_S(t2s[i], g_i)`` divided by ``sqrt(area(S))`` (the usual
   normalisation of shape-correspondence benchmarks, scale free). Evaluated on a fixed random
-  subset of ``geodesic_samples`` template vertices (one heat solve per distinct true vertex);
-  ``None`` evaluates all of them.
+  subset of ``geodesic_samples`` template vertices (one heat solve, ~1 ms at 4K vertices, per
+  distinct true vertex); ``None`` evaluates all of them, ``0`` none.
 
 The *ground-truth functional map floor* is the error left when the point map is recovered from
 the functional map of the true (snapped) map at the chosen ``k``,
@@ -82,6 +82,8 @@ def correspondence_errors(t2s: np.ndarray, template: Shape, subject: Shape, true
     g = snap_to_vertices(true_points, subject)
     if geodesic_samples is None or geodesic_samples >= template.n_verts:
         idx = np.arange(template.n_verts)
+    elif geodesic_samples < 0:
+        raise KneeFMError(f"geodesic_samples must be >= 0 or None, got {geodesic_samples}")
     else:
         idx = np.sort(np.random.default_rng(seed).choice(template.n_verts, int(geodesic_samples), replace=False))
     geo = geodesic_errors(t2s[idx], g[idx], subject)
@@ -106,11 +108,12 @@ def pck_curve(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
 
 
 def gt_fmap_floor(template: Shape, subject: Shape, true_points: np.ndarray, k: int,
-                  geodesic_samples: int | None = 500, seed: int = 0) -> dict[str, float]:
+                  geodesic_samples: int | None = 0, seed: int = 0) -> dict[str, float]:
     """Summary errors of the point map recovered from the ground-truth functional map at size ``k``.
 
     ``C_gt = fmap_from_pointmap(g, k)`` with ``g`` the snapped true map (template -> subject), then
-    ``pointmap_from_fmap(C_gt)`` scored by :func:`correspondence_errors`.
+    ``pointmap_from_fmap(C_gt)`` scored by :func:`correspondence_errors` (euclidean only by
+    default, ``geodesic_*`` are then NaN; pass ``geodesic_samples`` for geodesic errors too).
     """
     true_points = _check_true_points(true_points, template)
     g = snap_to_vertices(true_points, subject)

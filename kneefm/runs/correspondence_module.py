@@ -33,6 +33,9 @@ from kneefm.runs.outputs import registered_arrays, write_metrics, write_register
 log = logging.getLogger(__name__)
 
 PCK_THRESHOLDS_MM = (0.5, 1.0, 2.0, 5.0, 10.0)
+#: template vertices per subject scored geodesically (one ~1 ms heat solve each; pooled over all
+#: subjects the mean's standard error is a few % of the spread). Euclidean errors use every vertex.
+GEODESIC_SAMPLES = 100
 
 
 class CorrespondenceModule(pl.LightningModule):
@@ -104,7 +107,7 @@ class CorrespondenceModule(pl.LightningModule):
             if self.ground_truth is not None:
                 true_points = self.ground_truth.map_points(template.verts, dm.template_id, subject_id)
                 self._errors.setdefault(structure, []).append(
-                    correspondence_errors(t2s, template, subject, true_points))
+                    correspondence_errors(t2s, template, subject, true_points, GEODESIC_SAMPLES))
                 if len(self._floors.setdefault(structure, [])) < self.n_floor_subjects:
                     self._floors[structure].append(gt_fmap_floor(template, subject, true_points, template.k))
             if subject_id == (self.figure_subject or self._default_figure_subject()):

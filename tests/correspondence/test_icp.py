@@ -59,3 +59,27 @@ def test_orientation_prior_rules_out_flips_of_a_symmetric_shape():
     res = rigid_icp(T_shape.verts, S.verts, S.normals, max_rotation_deg=60.0)
     assert rotation_angle_deg(res.transform) < 20.0
     assert np.abs(res.transform[:3, :3] - R).max() < 1e-2
+
+
+def test_pseudo_ground_truth_uses_one_icp_per_unordered_pair_in_both_directions(bumpy, tmp_path, monkeypatch):
+    """A relabelled, rigidly moved copy: both directions must be the exact permutation and its inverse,
+    from one ICP per unordered pair, and a second call must come from the cache."""
+    import kneefm.runs.fmnet as fmnet_run
+    from synthetic import permuted_copy
+
+    T, v, f = bumpy
+    R, t = rotation([0.2, 1.0, -0.4], 25.0), np.array([5.0, -8.0, 3.0])
+    v2, f2, perm = permuted_copy(v @ R.T + t, f, seed=7)        # v2[perm[i]] = moved v[i]
+    shapes = [T, make(v2, f2)]
+    calls = []
+    real = fmnet_run.icp_pointmap
+    monkeypatch.setattr(fmnet_run, "icp_pointmap", lambda a, b: calls.append(1) or real(a, b))
+    maps = fmnet_run.icp_pseudo_ground_truth(shapes, [(0, 1), (1, 0)], tmp_path)
+    assert len(calls) == 1
+    assert np.array_equal(maps[(0, 1)], perm)
+    inverse = np.empty_like(perm)
+    inverse[perm] = np.arange(len(perm))
+    assert np.array_equal(maps[(1, 0)], inverse)
+    again = fmnet_run.icp_pseudo_ground_truth(shapes, [(1, 0)], tmp_path)   # same unordered pair: cached
+    assert len(calls) == 1 and list(again) == [(1, 0)]
+    assert np.array_equal(again[(1, 0)], inverse)

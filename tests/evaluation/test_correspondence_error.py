@@ -70,6 +70,17 @@ def test_gt_floor_small_and_decreasing_in_k(sphere):
     assert f20["mean_mm"] <= f5["mean_mm"] and f20["mean_mm"] < 0.5
 
 
+def test_geodesic_samples_zero_scores_euclidean_only(sphere):
+    S = sphere
+    t2s = np.roll(np.arange(S.n_verts), 1)
+    err = correspondence_errors(t2s, S, S, S.verts, geodesic_samples=0)
+    assert err["geodesic"].size == 0 and err["euclidean"].shape == (S.n_verts,)
+    summary = summarise_errors(err)
+    assert np.isnan(summary["geodesic_mean"]) and summary["mean_mm"] > 0
+    with pytest.raises(KneeFMError, match="geodesic_samples"):
+        correspondence_errors(t2s, S, S, S.verts, geodesic_samples=-1)
+
+
 def test_bad_inputs(sphere):
     with pytest.raises(KneeFMError, match="true_points"):
         correspondence_errors(np.arange(sphere.n_verts), sphere, sphere, sphere.verts[:-1])
