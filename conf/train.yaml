@@ -19,6 +19,10 @@ seed: 0
 template: auto
 # number of parallel workers for shape preparation
 n_jobs: 2
+# torch intra-op threads for FMNet training / inference (null: torch's default, one per core).
+# Set 1 when other jobs share the cores: oversubscribed OpenMP threads make a training step
+# ~10x slower (2.8 s instead of 0.23 s measured on 2 cores with one busy).
+torch_threads: null
 # meshing and spectrum of every shape
 shape:
   target_faces: 8000

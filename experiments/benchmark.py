@@ -155,17 +155,26 @@ def bench_fmnet(ctx: Context, repeat: int) -> None:
     matcher = FMNetMatcher(net, k=35)
     record("fmnet", "FMNet matcher incl. refinement (template features cached)",
            timed(lambda: matcher.match(t, s, dt, ds), repeat))
+    from kneefm.data.pairs import PairDataset, PreparedShape
+    from kneefm.models.losses import soft_error_loss
+
+    prepared = [PreparedShape.build(sh, d, n_anchors=1000) for sh, d in ((t, dt), (s, ds))]
+    maps = {(0, 1): np.arange(t.n_verts) % s.n_verts, (1, 0): np.arange(s.n_verts) % t.n_verts}
     net.train()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    for subset, label in ((False, "all vertices (model.train_vertices=all)"),
+                          (True, "1K samples + 1K anchors (train_vertices=sampled)")):
+        pairs = PairDataset(prepared, maps, n_samples=1000, k=35, vertex_subset=subset)
+        train_batch = collate_pairs([pairs[0]])
 
-    def step():
-        out = net(batch)
-        loss = out["C"].square().mean()
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+        def step():
+            out = net(train_batch)
+            loss = soft_error_loss(out["P"], train_batch["geodesics"], net.normalization)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
 
-    record("fmnet", "training step (forward + backward + Adam), one pair", timed(step, repeat))
+        record("fmnet", f"training step, one pair, {label}", timed(step, repeat))
 
 
 def bench_ssm(ctx: Context, repeat: int) -> None:
@@ -198,10 +207,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", nargs="*", choices=list(SECTIONS), default=None)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1),
+                        help="torch threads (use 1 when other jobs share the cores)")
     args = parser.parse_args()
     import torch
 
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
+    torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         ctx = Context(Path(tmp))
         for name in args.only or SECTIONS:

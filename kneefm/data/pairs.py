@@ -10,10 +10,19 @@ Sampling design (why the loss needs only per-shape anchor geodesics):
 - The soft correspondence is evaluated on target rows = the target's anchors and columns = the
   sampled source vertices, so the geodesic weight ``d_Y(anchor, y*(x)) = D_j[anchor, y*(x)]``
   is a column gather of the target's anchor matrix: ``geodesics = D_j[:, y*] (a, s)``.
-- Descriptors, eigenvectors and masses of *all* vertices travel with the item: the extractor
-  runs on every vertex and the spectral projection ``Phi^T M F`` uses the full mass (exact
-  quadrature, identical to test time; mesh GNNs need the whole graph anyway). A 4K-vertex
-  MLP pass is cheap; see the FMNet docstring.
+- Vertices the extractor sees (``vertex_subset``):
+
+  * ``False``: descriptors, eigenvectors and masses of *all* vertices travel with the item; the
+    spectral projection ``Phi^T M F`` uses the full mass (exact quadrature, identical to test
+    time). Mesh GNNs need this (they need the whole graph).
+  * ``True`` (Litany et al.'s training): only the source's sampled vertices and the target's
+    anchors travel, with quadrature weights, so a per-vertex extractor runs on ``s + a`` instead
+    of ``n_i + n_j`` vertices (4x fewer at ~4K-vertex meshes and 1K samples / anchors). Source
+    samples are uniform random, weighted ``w_v = m_v * area / sum_samples m`` (self-normalised
+    Monte-Carlo quadrature of ``<f, phi>``); anchors are farthest-point samples, weighted by the
+    area of their Voronoi cells (the lumped masses of the vertices nearest to each anchor).
+    ``Phi^T W F`` then estimates ``Phi^T M F`` with a relative error of a few % for smooth
+    fields (tested); ``src_samples`` / ``tgt_anchors`` index into the subset.
 
 Reproducibility: item ``index`` encodes ``(epoch, pair) = divmod(index, n_pairs)`` and draws its
 samples from ``numpy.random.default_rng([seed, epoch, pair])``; :class:`PairSampler` yields
@@ -110,6 +119,19 @@ class PreparedShape:
         return cls(shape, descriptor, hit["anchors"], hit["geodesics"])
 
 
+def voronoi_weights(verts: np.ndarray, vertex_areas: np.ndarray, sites: np.ndarray) -> np.ndarray:
+    """Quadrature weights of ``sites`` (vertex indices): the summed lumped mass of the vertices
+    whose nearest site (Euclidean) each one is. Sums to the total area.
+
+    Shapes:
+        verts (n, 3), vertex_areas (n,), sites (a,) -> (a,) float64
+    """
+    from scipy.spatial import cKDTree
+
+    owner = cKDTree(verts[sites]).query(verts)[1]
+    return np.bincount(owner, weights=vertex_areas, minlength=len(sites))
+
+
 def shape_tensors(shape: Shape, descriptor: np.ndarray, k: int | None = None) -> dict[str, torch.Tensor]:
     """Float32 tensors of one shape for FMNet: ``feat (n,d)``, ``evecs (n,k)``, ``mass (n,)``,
     ``verts (n,3)``, ``edge_index (2,E)`` (mesh edges in both directions)."""
@@ -139,10 +161,14 @@ class PairDataset(Dataset):
     none) — ICP pseudo-ground truth or true maps, whichever dict is passed. ``true_maps`` (same
     layout, optional) adds ``true_points`` for error reporting in mm. ``pairs`` restricts the
     items to a subset of the keys (e.g. held-out pairs); default: all keys with ``i != j``.
+    ``vertex_subset``: items carry only the sampled source vertices and the target anchors, with
+    quadrature weights as ``*_mass`` (module docstring); per-vertex extractors only.
 
     An item (dict of tensors) for pair (i -> j), s = n_samples, a = anchors of j:
         src_feat (n_i, d), src_evecs (n_i, k), src_mass (n_i,), src_verts (n_i, 3), src_edge_index (2, E_i),
         tgt_* likewise for j, src_samples (s,) source vertex indices, tgt_anchors (a,),
+        (``vertex_subset``: src_* have s rows, tgt_* have a rows, src_edge_index / tgt_edge_index
+        are empty, src_samples = arange(s), tgt_anchors = arange(a); *_mass are the weights),
         true_match (s,) target vertex indices y*(x), geodesics (a, s) = D_j[:, y*],
         pair (2,) = (i, j), and with ``true_maps``: true_points (s, 3) target mm.
     """
@@ -150,7 +176,7 @@ class PairDataset(Dataset):
     def __init__(self, shapes: Sequence[PreparedShape], maps: Mapping[tuple[int, int], np.ndarray],
                  n_samples: int = 1000, k: int | None = None, seed: int = 0,
                  true_maps: Mapping[tuple[int, int], np.ndarray] | None = None,
-                 pairs: Sequence[tuple[int, int]] | None = None):
+                 pairs: Sequence[tuple[int, int]] | None = None, vertex_subset: bool = False):
         if len(shapes) == 0:
             raise ValueError("PairDataset needs at least one prepared shape")
         if n_samples < 1:
@@ -170,6 +196,9 @@ class PairDataset(Dataset):
             raise ValueError(f"all descriptors must have the same dimension, got {sorted(dims)}")
         self.tensors = [shape_tensors(p.shape, p.descriptor, self.k) for p in self.shapes]
         self.geodesics = [torch.as_tensor(p.anchor_geodesics) for p in self.shapes]
+        self.vertex_subset = bool(vertex_subset)
+        self.anchor_weights = [torch.as_tensor(voronoi_weights(p.shape.verts, p.shape.vertex_areas, p.anchors),
+                                               dtype=torch.float32) for p in self.shapes] if self.vertex_subset else None
         self.candidates = {p: np.flatnonzero(self.maps[p] >= 0) for p in self.pairs}
         for p, cand in self.candidates.items():
             if cand.size == 0:
@@ -199,17 +228,32 @@ class PairDataset(Dataset):
         samples = rng.choice(cand, size=self.n_samples, replace=cand.size < self.n_samples)
         match = self.maps[(i, j)][samples]
         src, tgt = self.tensors[i], self.tensors[j]
-        out = {f"src_{key}": v for key, v in src.items()}
-        out.update({f"tgt_{key}": v for key, v in tgt.items()})
         samples_t, match_t = torch.as_tensor(samples), torch.as_tensor(match)
-        out.update(src_samples=samples_t, tgt_anchors=torch.as_tensor(self.shapes[j].anchors),
-                   true_match=match_t, geodesics=self.geodesics[j][:, match_t],
-                   pair=torch.tensor([i, j]))
+        anchors_t = torch.as_tensor(self.shapes[j].anchors)
+        if self.vertex_subset:
+            mass = src["mass"][samples_t]
+            out = self._subset("src", src, samples_t, mass * (src["mass"].sum() / mass.sum()))
+            out.update(self._subset("tgt", tgt, anchors_t, self.anchor_weights[j]))
+            out.update(src_samples=torch.arange(len(samples_t)), tgt_anchors=torch.arange(len(anchors_t)))
+        else:
+            out = {f"src_{key}": v for key, v in src.items()}
+            out.update({f"tgt_{key}": v for key, v in tgt.items()})
+            out.update(src_samples=samples_t, tgt_anchors=anchors_t)
+        out.update(true_match=match_t, geodesics=self.geodesics[j][:, match_t], pair=torch.tensor([i, j]))
         if self.true_maps is not None:
             true = self.true_maps[(i, j)][samples]
             if np.any(true < 0):
                 raise ValueError(f"true_maps[{(i, j)}] has no match for some sampled source vertices")
             out["true_points"] = tgt["verts"][torch.as_tensor(true)]
+        return out
+
+    @staticmethod
+    def _subset(side: str, tensors: dict[str, torch.Tensor], index: torch.Tensor,
+                weights: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Rows ``index`` of one shape's tensors, ``weights`` as its mass, no edges."""
+        out = {f"{side}_{key}": tensors[key][index] for key in ("feat", "evecs", "verts")}
+        out[f"{side}_mass"] = weights
+        out[f"{side}_edge_index"] = torch.zeros((2, 0), dtype=torch.long)
         return out
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:

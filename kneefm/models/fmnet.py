@@ -2,20 +2,21 @@
 
 Forward pass for a batch of pairs (source X -> target Y):
 
-1. refine: ``F̂ = f_theta(F)``, ``Ĝ = f_theta(G)`` with one shared extractor (Siamese), run on all
-   vertices of every shape of the batch at once (BatchNorm statistics over all of them);
-2. project: ``A = Phi_X^T M_X F̂`` (k_X, d), ``B = Phi_Y^T M_Y Ĝ`` (k_Y, d) with the full lumped
-   mass — exact quadrature, the same computation at train and test time;
+1. refine: ``F̂ = f_theta(F)``, ``Ĝ = f_theta(G)`` with one shared extractor (Siamese), run on the
+   vertices the batch carries for every shape at once (BatchNorm statistics over all of them);
+2. project: ``A = Phi_X^T M_X F̂`` (k_X, d), ``B = Phi_Y^T M_Y Ĝ`` (k_Y, d) with the batch's
+   ``*_mass`` as quadrature weights;
 3. solve: ``C = argmin ||C A - B||`` (least squares for training, Procrustes at test time as in
    the paper), ``C`` (k_Y, k_X) maps source coefficients to target ones;
 4. when the batch carries ``src_samples`` / ``tgt_anchors``: the normalised soft correspondence
    ``P`` (B, a, s) on target anchors x sampled source vertices (see :mod:`kneefm.models.losses`).
 
-Why the full-vertex projection rather than a quadrature on the ~1K samples
-(``M_sub = M[idx] * area / sum M[idx]``): the subsample estimate of ``Phi^T M F`` has Monte-Carlo
-error of order ``1/sqrt(s)`` that differs between training and test (where all vertices are
-used), and mesh GNNs need every vertex anyway; the cost of the MLP on 4K instead of 1K vertices
-is a few hundred ms per training pair on CPU (see the report / benchmark).
+Which vertices a training batch carries is the pair dataset's choice
+(:class:`kneefm.data.pairs.PairDataset`, ``vertex_subset``): every vertex with its lumped mass
+(exact quadrature, as at test time; mesh GNNs need the whole graph), or — Litany et al.'s
+training, ``model.train_vertices=sampled`` — only the ~1K sampled source vertices and target
+anchors with quadrature weights, a Monte-Carlo estimate of the same projection that makes a
+per-vertex extractor ~4x cheaper per step. Test time always uses every vertex.
 """
 
 from __future__ import annotations

@@ -110,6 +110,25 @@ class PairDataModule(pl.LightningDataModule):
         return DataLoader(self.val_set, batch_size=1, sampler=sampler, collate_fn=collate_pairs)
 
 
+def train_on_subset(cfg: DictConfig) -> bool:
+    """``model.train_vertices``: ``sampled`` (the extractor sees only the sampled source vertices
+    and target anchors, Litany's training), ``all`` (every vertex, exact projection) or ``auto``
+    (sampled for per-vertex extractors, all for mesh GNNs, which need the whole graph)."""
+    from kneefm.models.extractors import EXTRACTORS
+
+    mode = str(cfg.model.get("train_vertices", "auto"))
+    name = str(cfg.model.extractor.name)
+    needs_edges = bool(getattr(EXTRACTORS.get(name), "needs_edges", False))
+    if mode == "auto":
+        return not needs_edges
+    if mode not in ("sampled", "all"):
+        raise KneeFMError(f"model.train_vertices must be 'auto', 'sampled' or 'all', got {mode!r}")
+    if mode == "sampled" and needs_edges:
+        raise KneeFMError(f"model.train_vertices=sampled needs a per-vertex extractor; {name!r} is a mesh GNN "
+                          "that needs every vertex (use model.train_vertices=all)")
+    return mode == "sampled"
+
+
 def build_pair_data(cfg: DictConfig, shape_data, structure: str) -> tuple[PairDataModule, int]:
     """Prepared shapes, pseudo-ground-truth and the pair datasets for one structure."""
     mcfg = cfg.model
@@ -145,7 +164,7 @@ def build_pair_data(cfg: DictConfig, shape_data, structure: str) -> tuple[PairDa
         raise KneeFMError(f"model.supervision must be 'icp' or 'gt', got {supervision!r}")
     k = int(cfg.shape.k)
     train = PairDataset(prepared, {p: maps[p] for p in train_pairs}, n_samples=int(mcfg.n_samples), k=k,
-                        seed=int(cfg.seed), pairs=train_pairs)
+                        seed=int(cfg.seed), pairs=train_pairs, vertex_subset=train_on_subset(cfg))
     val = None
     if val_pairs:
         val_true = true_maps(shapes, ids, val_pairs, gt) if gt is not None else None

@@ -72,6 +72,10 @@ def registration_key(cfg: DictConfig, datamodule: ShapeDataModule) -> str:
 def run(cfg: DictConfig) -> float | None:
     """Run one configured job; returns ``cfg.optimized_metric`` for Hydra sweepers."""
     pl.seed_everything(int(cfg.seed), workers=True)
+    if cfg.get("torch_threads") is not None:
+        import torch
+
+        torch.set_num_threads(int(cfg.torch_threads))
     output_dir = Path(cfg.paths.output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     dataset = build_dataset(cfg.data, n_jobs=int(cfg.n_jobs))

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import pytorch_lightning as pl
 import torch
 from torch.utils.data import DataLoader
@@ -44,16 +45,19 @@ def _mean_loss(module, batches):
         return float(np.mean([module._loss(b, module.net(b)).item() for b in batches]))
 
 
-def test_short_training_lowers_loss(toy_problem):
+@pytest.mark.parametrize("vertex_subset", [False, True])
+def test_short_training_lowers_loss(toy_problem, vertex_subset):
+    """Training on all vertices or on the sampled subset both lower the loss on all-vertex batches."""
     prepared, maps, _ = toy_problem
     ds = PairDataset(prepared, maps, n_samples=128, seed=0)
+    train = PairDataset(prepared, maps, n_samples=128, seed=0, vertex_subset=vertex_subset)
     module = _module(seed=0)
     module.train()
     fixed = [collate_pairs([ds.item(p, epoch=99)]) for p in range(len(ds))]
     before = _mean_loss(module, fixed)
     opt = module.configure_optimizers()
     for step in range(30):
-        batch = collate_pairs([ds.item(step % len(ds), epoch=step // len(ds))])
+        batch = collate_pairs([train.item(step % len(ds), epoch=step // len(ds))])
         opt.zero_grad()
         loss = module._loss(batch, module.net(batch))
         loss.backward()

@@ -3,7 +3,8 @@ import pytest
 import torch
 
 from kneefm.geometry.geodesics import GeodesicSolver
-from kneefm.data.pairs import PairDataset, PairSampler, PreparedShape, collate_pairs, farthest_point_anchors
+from kneefm.data.pairs import (PairDataset, PairSampler, PreparedShape, collate_pairs, farthest_point_anchors,
+                              voronoi_weights)
 
 
 def test_farthest_point_anchors_spread():
@@ -105,3 +106,49 @@ def test_dataset_bad_inputs(toy_problem):
     partial = {p: m for p, m in maps.items() if p != (1, 0)}
     with pytest.raises(ValueError, match="no point map"):
         PairDataset(prepared, partial, pairs=[(0, 1), (1, 0)])
+
+
+def test_voronoi_weights_partition_the_area(toy_problem):
+    shape = toy_problem[0][0].shape
+    every = voronoi_weights(shape.verts, shape.vertex_areas, np.arange(shape.n_verts))
+    assert np.allclose(every, shape.vertex_areas)                       # each vertex its own cell
+    sites = farthest_point_anchors(shape.verts, 50)
+    w = voronoi_weights(shape.verts, shape.vertex_areas, sites)
+    assert w.shape == (50,) and np.all(w > 0) and w.sum() == pytest.approx(shape.area)
+
+
+def test_vertex_subset_items_estimate_the_full_projection(toy_problem):
+    """Subset items carry s source samples and a target anchors; their weighted projection of a smooth
+    field (the sphere coordinates) is a Monte-Carlo estimate of the exact ``Phi^T M f``."""
+    prepared, maps, coords = toy_problem
+    full = PairDataset(prepared, maps, n_samples=300, seed=4)
+    sub = PairDataset(prepared, maps, n_samples=300, seed=4, vertex_subset=True)
+    a, b = full.item(1), sub.item(1)
+    i, j = b["pair"].tolist()
+    assert torch.equal(a["true_match"], b["true_match"]) and torch.equal(a["geodesics"], b["geodesics"])
+    assert b["src_feat"].shape == (300, 16) and b["tgt_feat"].shape == (120, 16)
+    assert torch.equal(b["src_feat"], a["src_feat"][a["src_samples"]])
+    assert torch.equal(b["tgt_evecs"], a["tgt_evecs"][a["tgt_anchors"]])
+    assert torch.equal(b["src_samples"], torch.arange(300)) and torch.equal(b["tgt_anchors"], torch.arange(120))
+    assert b["src_edge_index"].shape == (2, 0)
+    def projection_error(item, side, shape, rows, field):
+        u = torch.as_tensor(field[rows.numpy()], dtype=torch.float32)
+        return item[f"{side}_evecs"].T @ (item[f"{side}_mass"][:, None] * u), \
+            torch.as_tensor(shape.spectral_coefficients(field, k=full.k), dtype=torch.float32)
+
+    # target anchors: a deterministic Voronoi quadrature, close to exact for a smooth field
+    est, exact = projection_error(b, "tgt", prepared[j].shape, a["tgt_anchors"], coords[j])
+    assert float(b["tgt_mass"].sum()) == pytest.approx(prepared[j].shape.area, rel=1e-5)
+    assert float((est - exact).norm() / exact.norm()) < 0.03
+    # source samples: one draw has Monte-Carlo error ~ sqrt(k / s); the mean over draws converges
+    draws = []
+    for epoch in range(40):
+        a_e, b_e = full.item(1, epoch), sub.item(1, epoch)
+        assert float(b_e["src_mass"].sum()) == pytest.approx(prepared[i].shape.area, rel=1e-5)
+        draws.append(projection_error(b_e, "src", prepared[i].shape, a_e["src_samples"], coords[i])[0])
+    exact = projection_error(b, "src", prepared[i].shape, a["src_samples"], coords[i])[1]
+    single = [float((d - exact).norm() / exact.norm()) for d in draws]
+    mean = float((torch.stack(draws).mean(0) - exact).norm() / exact.norm())
+    assert max(single) < 0.4 and mean < 0.25 * float(np.mean(single)), (max(single), mean)
+    batch = collate_pairs([sub.item(0), sub.item(1)])
+    assert batch["src_evecs"].shape == (2, 300, sub.k) and batch["geodesics"].shape == (2, 120, 300)
