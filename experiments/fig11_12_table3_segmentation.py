@@ -6,9 +6,13 @@ mm^2, the noise variance of the posterior-shape-model reading), voxelised on the
 the paper's three refinement steps; Dice and Hausdorff of the initial ``M_S`` and refined ``M_R``
 masks against the ground truth. Fig. 11 analogue: slices of GT / autoseg / refined; Fig. 12
 analogue: box plots before vs after per structure; Table 3: mean ± sd and fitting time.
+With ``--per-step``, also ``fig11_12_steps``: each structure's mask after each refinement step
+(initial, step 1, steps 1-2, steps 1-3; the per-structure mask before the label map is
+reassembled), with Dice, HD, both directed maximal surface distances (which side sets the HD)
+and the voxels each step added / removed, and how many of those are ground-truth voxels.
 
     python experiments/fig11_12_table3_segmentation.py [--data-root D] [--runs ...] [--method icp]
-        [--reg-weight W] [--quick] [--n-test K]
+        [--reg-weight W] [--quick] [--n-test K] [--per-step]
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ except ImportError:
     import common as C
 
 from kneefm.applications import regularise_segmentation, segmentation_meshes
-from kneefm.evaluation import structure_metrics
+from kneefm.evaluation import dice, directed_surface_distances, refine_segmentation_steps, structure_metrics
 from kneefm.geometry.meshing import MeshingParams
 from kneefm.progress import progress
 
@@ -36,8 +40,70 @@ def colour(labels2d: np.ndarray) -> np.ndarray:
     return out
 
 
-def subject_rows(models: dict, seg, gt, labels: dict, configs, meshing) -> tuple[list[dict], dict]:
-    """Metrics of M_S and of M_R for each (ssm, fit) configuration on one subject."""
+STAGES = ("initial", "step 1", "steps 1-2", "steps 1-3")
+
+
+def step_rows(seg_labels: np.ndarray, model_labels: np.ndarray, gt_labels: np.ndarray, labels: dict,
+              affine: np.ndarray, percentile: float = 95.0) -> list[dict]:
+    """Per structure, the mask ``M_S`` after each refinement step vs the ground truth.
+
+    Stages (:func:`kneefm.evaluation.refine_segmentation_steps`): ``initial`` = M_S; ``step 1`` =
+    M_S plus the filled holes; ``steps 1-2`` = minus the dropped components; ``steps 1-3`` = minus
+    the far voxels (the per-structure M_R, before overlaps are resolved in the label map). Each
+    row: ``dice``, ``hausdorff`` (mm), ``max_seg_to_gt`` / ``max_gt_to_seg`` (the directed maxima:
+    over- vs under-segmentation), ``added`` / ``added_in_gt`` and ``removed`` / ``removed_in_gt``
+    (voxels this step changed; of them, voxels of the ground truth). A structure that is empty
+    in the segmentation, the model or the ground truth is skipped.
+
+    Shapes: label maps integer (X, Y, Z); affine (4, 4).
+    """
+    rows = []
+    for s, v in labels.items():
+        m_s, m_ssm, ref = seg_labels == v, model_labels == v, gt_labels == v
+        if not (m_s.any() and m_ssm.any() and ref.any()):
+            continue
+        st = refine_segmentation_steps(m_s, m_ssm, affine, percentile=percentile)
+        m1 = m_s | st.filled
+        m2 = m1 & ~st.removed_components
+        prev = m_s
+        for stage, m in zip(STAGES, (m_s, m1, m2, st.refined)):
+            row = {"structure": s, "stage": stage, "dice": dice(m, ref)}
+            if m.any():
+                d_sg, d_gs = directed_surface_distances(m, ref, affine)
+                row.update(hausdorff=float(max(d_sg.max(), d_gs.max())), max_seg_to_gt=float(d_sg.max()),
+                           max_gt_to_seg=float(d_gs.max()))
+            else:
+                row.update(hausdorff=np.inf, max_seg_to_gt=np.nan, max_gt_to_seg=np.inf)
+            added, removed = m & ~prev, prev & ~m
+            row.update(added=int(added.sum()), added_in_gt=int((added & ref).sum()),
+                       removed=int(removed.sum()), removed_in_gt=int((removed & ref).sum()))
+            rows.append(row)
+            prev = m
+    return rows
+
+
+def steps_table(rows: list[dict], confs: list[str]) -> list[dict]:
+    """Mean over subjects of :func:`step_rows`, per configuration, structure and stage."""
+    table = []
+    for cf in confs:
+        for s in C.STRUCTURES:
+            for stage in STAGES:
+                sel = [r for r in rows if r["config"] == cf and r["structure"] == s and r["stage"] == stage]
+                if not sel:
+                    continue
+                row = {"config": cf, "structure": s, "stage": stage, "n": len(sel)}
+                for k in ("dice", "hausdorff", "max_seg_to_gt", "max_gt_to_seg", "added", "added_in_gt",
+                          "removed", "removed_in_gt"):
+                    vals = np.asarray([r[k] for r in sel], dtype=float)
+                    row[k] = float(vals[np.isfinite(vals)].mean()) if np.isfinite(vals).any() else np.nan
+                table.append(row)
+    return table
+
+
+def subject_rows(models: dict, seg, gt, labels: dict, configs, meshing,
+                 steps: list | None = None) -> tuple[list[dict], dict]:
+    """Metrics of M_S and of M_R for each (ssm, fit) configuration on one subject; if ``steps`` is
+    a list, the :func:`step_rows` of each configuration are appended to it."""
     init = structure_metrics(seg.labels, gt.labels, labels, gt.affine)
     rows = [{"config": "initial", "structure": s, "dice": v["dice"], "hausdorff": v["hausdorff"], "seconds": 0.0}
             for s, v in init.items()]
@@ -49,6 +115,9 @@ def subject_rows(models: dict, seg, gt, labels: dict, configs, meshing) -> tuple
         met = structure_metrics(res.refined_labels, gt.labels, labels, gt.affine)
         rows += [{"config": f"{ssm}-{name}", "structure": s, "dice": v["dice"], "hausdorff": v["hausdorff"],
                   "seconds": res.fit.seconds, "skipped": ",".join(skipped)} for s, v in met.items()]
+        if steps is not None:
+            steps += [{"config": f"{ssm}-{name}", **r}
+                      for r in step_rows(seg.labels, res.model_labels, gt.labels, labels, gt.affine)]
     return rows, refined
 
 
@@ -56,6 +125,8 @@ def main(argv=None):
     p = C.parser("fig11_12_table3_segmentation", __doc__)
     p.add_argument("--method", default=None, help="correspondence method of the SSMs (default: fmnet, else icp)")
     p.add_argument("--reg-weight", type=float, default=C.DEFAULT_REG_WEIGHT, help="w of the regularised (MAP) fit, mm^2")
+    p.add_argument("--per-step", action="store_true",
+                   help="also write fig11_12_steps: Dice / HD / directed maxima after each refinement step")
     args = C.finish_args(p.parse_args(argv))
     runs = C.resolve_runs(args)
     method = args.method or C.pick_method(runs)
@@ -65,14 +136,18 @@ def main(argv=None):
     configs = [(ssm, name, w) for ssm in ("pca", "rpca") for name, w in (("exact", 0.0), ("regularised", args.reg_weight))]
     meshing = MeshingParams()
     rows, example = [], None
+    steps = [] if args.per_step else None
     for i in progress(C.test_indices(reg, args.n_test), "segmentation regularisation"):
         sid = reg.subject_ids[i]
         if ds.subject(sid).autoseg_path is None:
             C.log.warning("subject %s has no autoseg; skipped", sid)
             continue
         seg, gt = ds.read(sid, "autoseg"), ds.read(sid)
-        r, refined = subject_rows(models, seg, gt, ds.labels, configs, meshing)
+        n_steps = len(steps) if steps is not None else 0
+        r, refined = subject_rows(models, seg, gt, ds.labels, configs, meshing, steps)
         rows += [{"subject": sid, **x} for x in r]
+        if steps is not None:
+            steps[n_steps:] = [{"subject": sid, **x} for x in steps[n_steps:]]
         if example is None:
             example = (sid, gt, seg, refined)
     C.write_table(args.out, "fig11_12_per_subject", rows)
@@ -88,6 +163,11 @@ def main(argv=None):
         table.append(row)
     C.write_table(args.out, "table3_segmentation", table,
                   f"Table 3: initial vs refined masks ({C.METHOD_LABELS.get(method, method)} SSMs, w={args.reg_weight})")
+    if steps is not None:
+        C.write_table(args.out, "fig11_12_steps_per_subject", steps)
+        C.write_table(args.out, "fig11_12_steps", steps_table(steps, confs[1:]),
+                      f"Per-step breakdown, mean over subjects ({C.METHOD_LABELS.get(method, method)} SSMs; "
+                      "per-structure masks before the label map is reassembled)")
     plt = C.plt()
     for metric, fname in (("dice", "fig11_dice_boxplot"), ("hausdorff", "fig12_hausdorff_boxplot")):
         fig, axes = plt.subplots(1, 5, figsize=(18, 3.8))
