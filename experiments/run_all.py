@@ -26,9 +26,9 @@ EXPERIMENTS = ("table2_timing", "fig04_cca", "fig06_modes", "fig08_compactness",
 METHODS = ("icp", "fm_procrustes", "fm_optimization", "fmnet")
 
 
-#: quick mode: FMNet on fewer training subjects / steps than ``experiment=fmnet_quick`` (five structures
-#: are trained one after the other here), and no SSM callback (the experiments build their own SSMs)
-QUICK_FMNET = ["experiment=fmnet_quick", "model.n_train_subjects=6", "model.max_steps=30", "model.val_check_interval=15"]
+#: quick mode: FMNet by the ``experiment=fmnet_quick`` preset (20 subjects, 10 for training, 60 steps);
+#: no SSM callback in any run (the experiments build their own SSMs)
+QUICK_FMNET = ["experiment=fmnet_quick"]
 
 
 def train_command(method: str, quick: bool, overrides: list[str]) -> list[str]:

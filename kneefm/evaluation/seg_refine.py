@@ -22,6 +22,12 @@ by three steps, applied in this order, each to the result of the one before:
    surface-voxel centre (on grids with orthogonal axes this is the nearest model voxel).
    Voxels inside the model are never dropped.
 
+The steps run on the bounding box of ``M_S ∪ M_SSM``, which gives exactly the full-grid result
+at a fraction of the cost on a knee MRI grid: everything outside the box is background, so a
+background voxel on the box's face reaches the image border either way (holes are the same),
+components and surface voxels (the crop's outside counts as background) are the same, and a
+closing never adds voxels outside the bounding box of the mask (tested against the full grid).
+
 For a multi-label map, :func:`refine_label_map` refines each structure on its own and
 reassembles the label map with the rule used for voxelised models: a voxel claimed by two
 structures goes to the smaller one.
@@ -122,6 +128,22 @@ def _far_voxels(mask: np.ndarray, model: np.ndarray, affine: np.ndarray,
     return out, tau
 
 
+def _crop_box(occupied: np.ndarray) -> tuple[slice, ...]:
+    """Slices of the bounding box of the (non-empty) bool volume ``occupied``."""
+    box = []
+    for axis in range(3):
+        hit = np.flatnonzero(occupied.any(axis=tuple(a for a in range(3) if a != axis)))
+        box.append(slice(int(hit[0]), int(hit[-1]) + 1))
+    return tuple(box)
+
+
+def _shifted_affine(affine: np.ndarray, origin) -> np.ndarray:
+    """Affine of a crop whose voxel (0, 0, 0) is voxel ``origin`` of the full grid."""
+    out = np.array(affine, dtype=np.float64)
+    out[:3, 3] = affine[:3, 3] + affine[:3, :3] @ np.asarray(origin, dtype=np.float64)
+    return out
+
+
 def refine_segmentation_steps(initial_mask, model_mask, affine=None, *, spacing=None,
                               percentile: float = 95.0, min_inside_fraction: float = 0.0,
                               close_radius_mm: float = 0.0) -> RefinementSteps:
@@ -150,14 +172,23 @@ def refine_segmentation_steps(initial_mask, model_mask, affine=None, *, spacing=
     if close_radius_mm < 0 or not np.isfinite(close_radius_mm):
         raise KneeFMError(f"close_radius_mm must be a finite number >= 0, got {close_radius_mm}")
 
-    filled = _fill_holes_inside(mask, model, aff, close_radius_mm)
-    m1 = mask | filled
-    removed_comp, n_removed = _components_outside(m1, model, min_inside_fraction)
+    box = _crop_box(mask | model)
+    crop_mask, crop_model = mask[box], model[box]
+    crop_aff = _shifted_affine(aff, [b.start for b in box])
+    filled = _fill_holes_inside(crop_mask, crop_model, crop_aff, close_radius_mm)
+    m1 = crop_mask | filled
+    removed_comp, n_removed = _components_outside(m1, crop_model, min_inside_fraction)
     m2 = m1 & ~removed_comp
-    removed_far, tau = _far_voxels(m2, model, aff, percentile)
-    return RefinementSteps(filled=filled, removed_components=removed_comp,
-                           removed_far=removed_far, threshold_mm=tau,
-                           n_components_removed=n_removed, refined=m2 & ~removed_far)
+    removed_far, tau = _far_voxels(m2, crop_model, crop_aff, percentile)
+
+    def full(part: np.ndarray) -> np.ndarray:
+        out = np.zeros(mask.shape, dtype=bool)
+        out[box] = part
+        return out
+
+    return RefinementSteps(filled=full(filled), removed_components=full(removed_comp),
+                           removed_far=full(removed_far), threshold_mm=tau,
+                           n_components_removed=n_removed, refined=full(m2 & ~removed_far))
 
 
 def refine_segmentation(initial_mask, model_mask, affine=None, *, spacing=None,

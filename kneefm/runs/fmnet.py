@@ -80,6 +80,19 @@ def icp_pseudo_ground_truth(shapes: list, pairs: list[tuple[int, int]], cache_di
     return {(i, j): arrays[f"{i}_{j}"] for i, j in pairs}
 
 
+def prepare_training_shapes(shapes: list, descriptors: list, n_anchors: int, seed: int, cache_dir: Path,
+                            n_jobs: int = 1, label: str = "anchor geodesics") -> list[PreparedShape]:
+    """:meth:`PreparedShape.build` (anchors and their geodesics, cached) for every shape, in parallel."""
+    from joblib import Parallel, delayed
+
+    if n_jobs == 1:
+        results = (PreparedShape.build(s, d, n_anchors, seed, cache_dir) for s, d in zip(shapes, descriptors))
+    else:
+        results = Parallel(n_jobs=n_jobs, return_as="generator")(
+            delayed(PreparedShape.build)(s, d, n_anchors, seed, cache_dir) for s, d in zip(shapes, descriptors))
+    return list(progress(results, label, total=len(shapes)))
+
+
 def true_maps(shapes: list, ids: list[str], pairs: list[tuple[int, int]], ground_truth) -> dict:
     """Phantom ground-truth maps, snapped to the nearest target vertex."""
     out = {}
@@ -145,9 +158,10 @@ def build_pair_data(cfg: DictConfig, shape_data, structure: str) -> tuple[PairDa
     val_ids = ds.split_ids("test")[: int(mcfg.n_val_pairs)]
     ids = chosen + val_ids
     cache = Path(cfg.paths.cache_dir)
-    prepared = [PreparedShape.build(shape_data.shapes[(i, structure)], shape_data.descriptors[(i, structure)],
-                                    n_anchors=int(mcfg.n_anchors), seed=int(cfg.seed), cache_dir=cache / "fmnet")
-                for i in progress(ids, f"anchor geodesics {structure}")]
+    prepared = prepare_training_shapes([shape_data.shapes[(i, structure)] for i in ids],
+                                       [shape_data.descriptors[(i, structure)] for i in ids],
+                                       int(mcfg.n_anchors), int(cfg.seed), cache / "fmnet", int(cfg.n_jobs),
+                                       label=f"anchor geodesics {structure}")
     shapes = [p.shape for p in prepared]
     train_pairs = [(a, b) for a in range(n_train) for b in range(n_train) if a != b]
     t = chosen.index(shape_data.template_id)

@@ -147,3 +147,28 @@ def test_label_map_refinement_and_errors():
         refine_segmentation(initial, np.zeros_like(model), aff)
     with pytest.raises(KneeFMError, match="percentile"):
         refine_segmentation(initial, model, aff, percentile=101)
+
+
+@pytest.mark.parametrize("close_radius_mm", [0.0, 2.0])
+def test_cropped_refinement_equals_the_full_grid_computation(close_radius_mm):
+    """The steps run on the bounding box of mask | model; the result must equal the steps run on the
+    whole (much larger, oblique) grid, including a case whose mask touches the grid border."""
+    import kneefm.evaluation.seg_refine as sr
+
+    aff = oblique_affine(spacing=(0.6, 0.7, 0.8), angle=0.5)
+    truth, model, initial, _, _, _ = defective_case(aff)
+    for shift in ((20, 18, 16), (0, 18, 16)):            # embedded in a larger grid; flush with a border
+        big = tuple(n + 40 for n in initial.shape)
+        m_s, m_ssm = np.zeros(big, bool), np.zeros(big, bool)
+        box = tuple(slice(o, o + n) for o, n in zip(shift, initial.shape))
+        m_s[box], m_ssm[box] = initial, model
+        filled = sr._fill_holes_inside(m_s, m_ssm, aff, close_radius_mm)
+        m1 = m_s | filled
+        removed_comp, n_removed = sr._components_outside(m1, m_ssm, 0.0)
+        m2 = m1 & ~removed_comp
+        removed_far, tau = sr._far_voxels(m2, m_ssm, aff, 95.0)
+        steps = refine_segmentation_steps(m_s, m_ssm, aff, close_radius_mm=close_radius_mm)
+        assert np.array_equal(steps.filled, filled) and np.array_equal(steps.removed_components, removed_comp)
+        assert np.array_equal(steps.removed_far, removed_far) and steps.n_components_removed == n_removed
+        assert steps.threshold_mm == pytest.approx(tau, rel=1e-12)
+        assert np.array_equal(steps.refined, m2 & ~removed_far) and steps.refined.shape == big
