@@ -56,6 +56,15 @@ def test_icp_run_on_tiny_phantom_writes_the_contracted_outputs(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     again = json.loads((_run_dir(tmp_path, "icp_FC") / "metrics.json").read_text())
     assert again["test"]["FC"]["error_mean_mm"] == pytest.approx(fc["error_mean_mm"])
+    # matching and scoring in two worker processes gives the same registration and errors
+    serial_overrides = [o for o in TINY if not o.startswith("n_jobs=")]
+    proc = _train(tmp_path, "method=icp", "structure=FC", *serial_overrides, "n_jobs=2", "reuse_registration=false")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    parallel = _run_dir(tmp_path, "icp_FC")
+    assert np.array_equal(np.load(parallel / "registered.npz")["FC_points"], pts)
+    par = json.loads((parallel / "metrics.json").read_text())["test"]["FC"]
+    for key in ("error_mean_mm", "error_p90_mm", "error_geodesic_mean"):
+        assert par[key] == pytest.approx(fc[key], rel=1e-12), key
 
 
 @pytest.mark.slow

@@ -52,8 +52,12 @@ def rigid_prealign(template: Shape, subject: Shape, mode: str = "icp", **icp_par
                     - template.vertex_areas @ template.verts / template.area)
         return T
     if mode == "icp":
-        return rigid_icp(template.verts, subject.verts, subject.normals, source_weights=template.vertex_areas,
-                         target_weights=subject.vertex_areas, **icp_params).transform
+        T = rigid_icp(template.verts, subject.verts, subject.normals, source_weights=template.vertex_areas,
+                      target_weights=subject.vertex_areas, **icp_params).transform
+        # Open3D's ICP differs between calls by ~1e-14 (summation order); the functional-map
+        # pipeline downstream (nearest neighbours in embeddings, iterative refinement) amplifies
+        # that into different maps, so round it away: runs are reproducible from their seed.
+        return np.round(T, 9)
     raise KneeFMError(f"unknown pre-alignment {mode!r}; choose 'icp', 'centroid' or 'none'")
 
 

@@ -13,6 +13,10 @@ TensorBoard tags are identical across methods:
   truth exists, i.e. on the phantom),
 - images ``correspondence/<S>`` (template and a subject coloured by corresponding position)
   and ``fmap/<S>`` (the functional map C of that pair, where the method has one).
+
+With ``n_jobs != 1`` the template is matched to all subjects in parallel worker processes
+before the test loop (one task per subject, every structure); ``time_per_pair_s`` is measured
+inside the worker, one single-threaded match per core, so it stays comparable with a serial run.
 """
 
 from __future__ import annotations
@@ -38,6 +42,36 @@ PCK_THRESHOLDS_MM = (0.5, 1.0, 2.0, 5.0, 10.0)
 GEODESIC_SAMPLES = 100
 
 
+def match_subject(matcher, template: dict, subject: dict, ground_truth=None,
+                  ids: tuple[str, str] | None = None) -> dict[str, tuple]:
+    """Match the template to one subject for every structure and score it (a task for workers).
+
+    ``template`` / ``subject``: ``{structure: (Shape, descriptor or None)}``; with
+    ``ground_truth`` (``map_points``) and ``ids = (template_id, subject_id)`` the maps are also
+    scored by :func:`~kneefm.evaluation.correspondence_error.correspondence_errors` (outside the
+    timed part). Returns ``{structure: (t2s (n_T,) int64, seconds, MatchResult, errors or None)}``.
+    """
+    import open3d  # noqa: F401  (a worker's first import must not count as matching time)
+
+    out = {}
+    for structure, (t_shape, t_desc) in template.items():
+        s_shape, s_desc = subject[structure]
+        start = time.perf_counter()
+        result = matcher.match(t_shape, s_shape, t_desc, s_desc)
+        seconds = time.perf_counter() - start
+        t2s = np.asarray(result.t2s, dtype=np.int64)
+        out[structure] = (t2s, seconds, result, score_map(t2s, t_shape, s_shape, ground_truth, ids))
+    return out
+
+
+def score_map(t2s: np.ndarray, template, subject, ground_truth, ids) -> dict | None:
+    """Errors of one template -> subject map against the ground truth (``None`` without one)."""
+    if ground_truth is None:
+        return None
+    true_points = ground_truth.map_points(template.verts, ids[0], ids[1])
+    return correspondence_errors(t2s, template, subject, true_points, GEODESIC_SAMPLES)
+
+
 class CorrespondenceModule(pl.LightningModule):
     """Map template -> subject for each test batch (one subject id), then write the outputs.
 
@@ -50,8 +84,10 @@ class CorrespondenceModule(pl.LightningModule):
 
     def __init__(self, matcher, method_name: str, output_dir: str | Path, ground_truth=None,
                  cached: dict | None = None, figure_subject: str | None = None,
-                 cache_file: str | Path | None = None):
+                 cache_file: str | Path | None = None, n_jobs: int = 1):
         super().__init__()
+        self.n_jobs = int(n_jobs)
+        self._matched: dict[tuple[str, str], tuple[np.ndarray, float, object]] = {}
         self.matcher = matcher
         self.method_name = method_name
         self.output_dir = Path(output_dir)
@@ -71,31 +107,58 @@ class CorrespondenceModule(pl.LightningModule):
     def data(self):
         return self.trainer.datamodule
 
-    def _match(self, structure: str, subject_id: str) -> tuple[np.ndarray, float, object]:
-        """``t2s`` (n_T,), seconds taken (nan when reused from the cache), the MatchResult."""
+    def _match(self, structure: str, subject_id: str) -> tuple:
+        """``t2s`` (n_T,), seconds taken (nan when reused from the cache), the MatchResult and the
+        errors against the ground truth (``None`` without one) of one template -> subject map."""
         dm = self.data
         template = dm.shapes[(dm.template_id, structure)]
         subject = dm.shapes[(subject_id, structure)]
         if subject_id == dm.template_id:
-            return np.arange(template.n_verts), 0.0, None
+            return np.arange(template.n_verts), 0.0, None, None
         if self.cached is not None:
             from scipy.spatial import cKDTree
 
             row = list(self.cached["subject_ids"]).index(subject_id)
             landed = np.asarray(self.cached[f"{structure}_points"][row], dtype=np.float64)
-            return cKDTree(subject.verts).query(landed)[1], float("nan"), None
-        desc_t = dm.descriptors.get((dm.template_id, structure))
-        desc_s = dm.descriptors.get((subject_id, structure))
-        start = time.perf_counter()
-        result = self.matcher.match(template, subject, desc_t, desc_s)
-        elapsed = time.perf_counter() - start
-        return np.asarray(result.t2s, dtype=np.int64), elapsed, result
+            t2s = cKDTree(subject.verts).query(landed)[1]
+            ids = (dm.template_id, subject_id)
+            return t2s, float("nan"), None, score_map(t2s, template, subject, self.ground_truth, ids)
+        if (subject_id, structure) in self._matched:
+            return self._matched.pop((subject_id, structure))
+        return match_subject(self.matcher, *self._task_inputs(subject_id, (structure,)), self.ground_truth,
+                             (dm.template_id, subject_id))[structure]
+
+    def _task_inputs(self, subject_id: str, structures) -> tuple[dict, dict]:
+        dm = self.data
+
+        def side(sid):
+            return {s: (dm.shapes[(sid, s)], dm.descriptors.get((sid, s))) for s in structures}
+
+        return side(dm.template_id), side(subject_id)
 
     # -- Lightning hooks -------------------------------------------------------------------
+    def on_test_start(self) -> None:
+        """Parallel matching and scoring of every subject (``n_jobs != 1``) before the test loop."""
+        dm = self.data
+        subjects = [s for s in dm.subject_ids if s != dm.template_id]
+        if self.cached is not None or self.matcher is None or self.n_jobs == 1 or len(subjects) < 2:
+            return
+        from joblib import Parallel, delayed
+
+        from kneefm.progress import progress
+
+        jobs = (delayed(match_subject)(self.matcher, *self._task_inputs(sid, dm.structures), self.ground_truth,
+                                       (dm.template_id, sid)) for sid in subjects)
+        results = Parallel(n_jobs=self.n_jobs, return_as="generator")(jobs)
+        for sid, per_structure in zip(subjects, progress(results, f"{self.method_name}: template -> subjects",
+                                                         total=len(subjects))):
+            for structure, value in per_structure.items():
+                self._matched[(sid, structure)] = value
+
     def test_step(self, subject_id: str, batch_idx: int = 0):
         dm = self.data
         for structure in dm.structures:
-            t2s, elapsed, result = self._match(structure, subject_id)
+            t2s, elapsed, result, errors = self._match(structure, subject_id)
             template = dm.shapes[(dm.template_id, structure)]
             subject = dm.shapes[(subject_id, structure)]
             points = subject.verts[t2s]
@@ -104,11 +167,10 @@ class CorrespondenceModule(pl.LightningModule):
                 continue
             if np.isfinite(elapsed):
                 self._times.setdefault(structure, []).append(elapsed)
-            if self.ground_truth is not None:
-                true_points = self.ground_truth.map_points(template.verts, dm.template_id, subject_id)
-                self._errors.setdefault(structure, []).append(
-                    correspondence_errors(t2s, template, subject, true_points, GEODESIC_SAMPLES))
+            if errors is not None:
+                self._errors.setdefault(structure, []).append(errors)
                 if len(self._floors.setdefault(structure, [])) < self.n_floor_subjects:
+                    true_points = self.ground_truth.map_points(template.verts, dm.template_id, subject_id)
                     self._floors[structure].append(gt_fmap_floor(template, subject, true_points, template.k))
             if subject_id == (self.figure_subject or self._default_figure_subject()):
                 self._log_figures(structure, subject_id, points, result)

@@ -107,7 +107,7 @@ def run(cfg: DictConfig) -> float | None:
     trainer = hydra.utils.instantiate(cfg.trainer, logger=logger or False, callbacks=callbacks,
                                       enable_checkpointing=False, devices=1, strategy="auto", num_nodes=1)
     module = CorrespondenceModule(matcher, cfg.method.name, output_dir, ground_truth_for(dataset), cached=cached,
-                                  cache_file=cache_file)
+                                  cache_file=cache_file, n_jobs=int(cfg.n_jobs))
     trainer.test(module, datamodule=datamodule, verbose=False)
     _print_summary(module.metrics)
     value = trainer.callback_metrics.get(cfg.get("optimized_metric", ""))

@@ -154,3 +154,15 @@ def test_registry():
             register_matcher("_test_identity")(type("Other", (Matcher,), {}))
     finally:
         MATCHERS.pop("_test_identity")
+
+
+@pytest.mark.parametrize("name", ["fm_procrustes", "fm_optimization"])
+def test_repeated_matches_are_identical(decimated_pair, name):
+    """Runs are reproducible from their seed: Open3D's pre-alignment ICP jitters by ~1e-14 between
+    calls, which the functional-map pipeline must not amplify into different maps."""
+    T, S, _, F_T, F_S = decimated_pair
+    matcher = get_matcher(name, k=20)
+    first, second = (matcher.match(T, S, F_T, F_S) for _ in range(2))
+    assert np.array_equal(first.t2s, second.t2s)
+    assert np.array_equal(first.extras["transform"], second.extras["transform"])
+    assert np.array_equal(first.extras["transform"], np.round(first.extras["transform"], 9))  # jitter rounded away
