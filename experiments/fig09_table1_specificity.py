@@ -2,7 +2,7 @@
 
 ``S(m)``: random instances with ``b_k ~ U(-3 sqrt(lambda_k), 3 sqrt(lambda_k))``, mean vertex
 distance (mm) to the nearest training shape. Table 1: 500 instances (quick: 100) at the modes
-kept for 98 % variance, as in the paper; the curve: 200 instances (quick: 100) at m = 1..5 and
+kept for 98 % variance, as in the paper; the curve: 200 instances (quick: 50) at m = 1..5 and
 six log-spaced mode counts up to c (every m, as the paper plots, costs ~20 s per m and model
 for 20K-vertex knees on one core).
 
@@ -31,7 +31,7 @@ def mode_grid(c: int, quick: bool) -> np.ndarray:
 def main(argv=None):
     args = C.finish_args(C.parser("fig09_table1_specificity", __doc__).parse_args(argv))
     runs = C.resolve_runs(args)
-    n_curve = 100 if args.quick else 200        # the curve (cost: ~S * N * n per mode count)
+    n_curve = 50 if args.quick else 200         # the curve (cost: ~S * N * n per mode count)
     n_samples = 100 if args.quick else 500      # Table 1, at the 98 % model, as in the paper
     plt = C.plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
