@@ -39,6 +39,7 @@ import numpy as np
 from kneefm.correspondence.validation import check_descriptors, check_spectrum
 from kneefm.errors import KneeFMError
 from kneefm.geometry.shape import Shape
+from kneefm.linalg import thin_svd
 
 
 def standardise_descriptors(F: np.ndarray, mass: np.ndarray) -> np.ndarray:
@@ -92,7 +93,7 @@ def nearest_orthogonal(K: np.ndarray) -> np.ndarray:
     Shapes:
         K: (m, p) -> (m, p).
     """
-    U, _, Vt = np.linalg.svd(K, full_matrices=False)
+    U, _, Vt = thin_svd(K)
     return U @ Vt
 
 

@@ -39,6 +39,7 @@ from kneefm.correspondence.icp import rigid_icp
 from kneefm.correspondence.validation import check_pointmap
 from kneefm.errors import KneeFMError
 from kneefm.geometry.shape import Shape
+from kneefm.linalg import thin_svd
 
 
 def rigid_prealign(template: Shape, subject: Shape, mode: str = "icp", **icp_params) -> np.ndarray:
@@ -116,7 +117,7 @@ def kabsch(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None) -> t
     w = w / w.sum()
     cp, cq = w @ P, w @ Q
     H = ((P - cp) * w[:, None]).T @ (Q - cq)
-    U, _, Vt = np.linalg.svd(H)
+    U, _, Vt = thin_svd(H)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
     R = Vt.T @ D @ U.T
     return R, cq - R @ cp
