@@ -1,11 +1,13 @@
 """Train FMNet on ICP pseudo-ground-truth (or the phantom's true maps) and return its matcher.
 
 Paper, Section 3: ``n_train_subjects`` (50) training subjects, ICP maps between every ordered
-pair (both directions of each pair are separate training examples), ~1K ground-truth-matched
-vertices per shape and iteration, lr 1e-3, a few hundred iterations. Validation pairs map the
-template to held-out (test-split) subjects; where the phantom's ground truth exists they also
-report ``val/error_mean_mm`` against it. ``model.supervision=gt`` trains on the true maps
-instead, to measure what pseudo-ground-truth costs.
+pair (one ICP per unordered pair gives both directions, each a separate training example), ~1K
+ground-truth-matched vertices per shape and iteration (``model.train_vertices``: the extractor
+sees only those, as in the paper, or every vertex), lr 1e-3, 200-300 iterations. Validation
+pairs use every vertex and map the template to held-out (test-split) subjects; where the
+phantom's ground truth exists they also report ``val/error_mean_mm`` against it.
+``model.supervision=gt`` trains on the true maps instead, to measure what pseudo-ground-truth
+costs.
 
 Caches (content-keyed, atomic): ICP pseudo-ground-truth maps and anchor geodesics.
 """
