@@ -21,8 +21,10 @@ Sampling design (why the loss needs only per-shape anchor geodesics):
     samples are uniform random, weighted ``w_v = m_v * area / sum_samples m`` (self-normalised
     Monte-Carlo quadrature of ``<f, phi>``); anchors are farthest-point samples, weighted by the
     area of their Voronoi cells (the lumped masses of the vertices nearest to each anchor).
-    ``Phi^T W F`` then estimates ``Phi^T M F`` with a relative error of a few % for smooth
-    fields (tested); ``src_samples`` / ``tgt_anchors`` index into the subset.
+    ``Phi^T W F`` then estimates ``Phi^T M F``: within a few % on the anchors for smooth fields;
+    one draw of random samples has a Monte-Carlo error of order ``sqrt(k / s)`` in the
+    coefficients, averaged out over the draws of training (both tested). ``src_samples`` /
+    ``tgt_anchors`` index into the subset. Validation and test time use every vertex.
 
 Reproducibility: item ``index`` encodes ``(epoch, pair) = divmod(index, n_pairs)`` and draws its
 samples from ``numpy.random.default_rng([seed, epoch, pair])``; :class:`PairSampler` yields

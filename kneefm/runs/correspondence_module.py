@@ -87,7 +87,7 @@ class CorrespondenceModule(pl.LightningModule):
                  cache_file: str | Path | None = None, n_jobs: int = 1):
         super().__init__()
         self.n_jobs = int(n_jobs)
-        self._matched: dict[tuple[str, str], tuple[np.ndarray, float, object]] = {}
+        self._matched: dict[tuple[str, str], tuple] = {}   # (subject, structure) -> _match output
         self.matcher = matcher
         self.method_name = method_name
         self.output_dir = Path(output_dir)
