@@ -77,14 +77,10 @@ def prepare_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
 def prepare_shapes(dataset, subject_ids: list[str], structures: tuple[str, ...], params: ShapeParams,
                    cache_dir: str | Path | None = None, n_jobs: int = 1) -> dict[tuple[str, str], Shape]:
     """All ``(subject, structure)`` shapes, computed in parallel (joblib) with a progress bar."""
-    from joblib import Parallel, delayed
+    from kneefm.parallel import parallel_map
 
     jobs = [(sid, s) for sid in subject_ids for s in structures]
-    if n_jobs == 1:
-        results = (prepare_shape(dataset, sid, s, params, cache_dir) for sid, s in jobs)
-    else:
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(
-            delayed(prepare_shape)(dataset, sid, s, params, cache_dir) for sid, s in jobs)
+    results = parallel_map(prepare_shape, ((dataset, sid, s, params, cache_dir) for sid, s in jobs), n_jobs)
     shapes = {}
     for (sid, s), shape in zip(jobs, progress(results, f"shapes {','.join(structures)}", total=len(jobs))):
         shapes[(sid, s)] = shape

@@ -143,13 +143,12 @@ class CorrespondenceModule(pl.LightningModule):
         subjects = [s for s in dm.subject_ids if s != dm.template_id]
         if self.cached is not None or self.matcher is None or self.n_jobs == 1 or len(subjects) < 2:
             return
-        from joblib import Parallel, delayed
-
+        from kneefm.parallel import parallel_map
         from kneefm.progress import progress
 
-        jobs = (delayed(match_subject)(self.matcher, *self._task_inputs(sid, dm.structures), self.ground_truth,
-                                       (dm.template_id, sid)) for sid in subjects)
-        results = Parallel(n_jobs=self.n_jobs, return_as="generator")(jobs)
+        tasks = ((self.matcher, *self._task_inputs(sid, dm.structures), self.ground_truth, (dm.template_id, sid))
+                 for sid in subjects)
+        results = parallel_map(match_subject, tasks, self.n_jobs)
         for sid, per_structure in zip(subjects, progress(results, f"{self.method_name}: template -> subjects",
                                                          total=len(subjects))):
             for structure, value in per_structure.items():

@@ -31,6 +31,7 @@ from kneefm.data.pairs import PairDataset, PairSampler, PreparedShape, collate_p
 from kneefm.errors import KneeFMError
 from kneefm.models.lightning_module import FMNetModule
 from kneefm.models.matcher import FMNetMatcher
+from kneefm.parallel import parallel_map
 from kneefm.progress import progress
 from kneefm.runs.datasets import ground_truth_for
 
@@ -63,15 +64,11 @@ def icp_pseudo_ground_truth(shapes: list, pairs: list[tuple[int, int]], cache_di
     both ``maps[(i, j)]`` and ``maps[(j, i)]`` (:func:`icp_both_directions`): half the ICPs of
     one per ordered pair.
     """
-    from joblib import Parallel, delayed
-
     unordered = sorted({(min(i, j), max(i, j)) for i, j in pairs if i != j})
     key = "icp_pseudo_gt_both_" + content_hash([content_hash(s.verts, s.faces) for s in shapes], unordered)
 
     def compute():
-        jobs = (delayed(icp_both_directions)(shapes[i], shapes[j]) for i, j in unordered)
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(jobs) if n_jobs != 1 else \
-            (icp_both_directions(shapes[i], shapes[j]) for i, j in unordered)
+        results = parallel_map(icp_both_directions, ((shapes[i], shapes[j]) for i, j in unordered), n_jobs)
         out = {}
         for (i, j), (fwd, bwd) in zip(unordered, progress(results, "ICP pseudo-ground-truth pairs",
                                                           total=len(unordered))):
@@ -85,13 +82,8 @@ def icp_pseudo_ground_truth(shapes: list, pairs: list[tuple[int, int]], cache_di
 def prepare_training_shapes(shapes: list, descriptors: list, n_anchors: int, seed: int, cache_dir: Path,
                             n_jobs: int = 1, label: str = "anchor geodesics") -> list[PreparedShape]:
     """:meth:`PreparedShape.build` (anchors and their geodesics, cached) for every shape, in parallel."""
-    from joblib import Parallel, delayed
-
-    if n_jobs == 1:
-        results = (PreparedShape.build(s, d, n_anchors, seed, cache_dir) for s, d in zip(shapes, descriptors))
-    else:
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(
-            delayed(PreparedShape.build)(s, d, n_anchors, seed, cache_dir) for s, d in zip(shapes, descriptors))
+    results = parallel_map(PreparedShape.build,
+                           ((s, d, n_anchors, seed, cache_dir) for s, d in zip(shapes, descriptors)), n_jobs)
     return list(progress(results, label, total=len(shapes)))
 
 

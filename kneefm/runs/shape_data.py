@@ -69,16 +69,14 @@ class ShapeDataModule(pl.LightningDataModule):
 def compute_descriptors(shapes: dict[tuple[str, str], Shape], spec: DescriptorSpec,
                         cache_dir: str | Path | None, n_jobs: int = 1) -> dict[tuple[str, str], np.ndarray]:
     """Descriptors of every shape, cached on disk, in parallel."""
-    from joblib import Parallel, delayed
+    from functools import partial
 
     from kneefm.descriptors import compute_descriptor
+    from kneefm.parallel import parallel_map
     from kneefm.progress import progress
 
     cache = Path(cache_dir) / "descriptors" if cache_dir else None
     keys = list(shapes)
-    if n_jobs == 1:
-        results = (compute_descriptor(spec.name, shapes[k], cache_dir=cache, **spec.params) for k in keys)
-    else:
-        results = Parallel(n_jobs=n_jobs, return_as="generator")(
-            delayed(compute_descriptor)(spec.name, shapes[k], cache_dir=cache, **spec.params) for k in keys)
+    describe = partial(compute_descriptor, cache_dir=cache, **spec.params)
+    results = parallel_map(describe, ((spec.name, shapes[k]) for k in keys), n_jobs)
     return dict(zip(keys, progress(results, f"descriptors {spec.name}", total=len(keys))))

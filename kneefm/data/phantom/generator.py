@@ -246,11 +246,9 @@ def generate_phantom(root: str | os.PathLike, config: PhantomConfig | None = Non
 def _run(root: Path, todo: list[int], config: PhantomConfig) -> None:
     if not todo:
         return
-    from joblib import Parallel, delayed
+    from kneefm.parallel import parallel_map
 
-    jobs = (delayed(_write_subject)(root, i, config) for i in todo)
-    results = Parallel(n_jobs=config.n_jobs, return_as="generator")(jobs) if config.n_jobs != 1 else (
-        _write_subject(root, i, config) for i in todo)
+    results = parallel_map(_write_subject, ((root, i, config) for i in todo), config.n_jobs)
     if len(todo) < 8:
         for _ in results:
             pass
