@@ -51,6 +51,7 @@ from kneefm.runs.fmnet import StructureMatchers, training_subjects
 
 log = logging.getLogger(__name__)
 LOSSES = ("unsupervised", "soft_error", "both")
+MATCHER_CONFIG_KEY = "kneefm_deep_fmap_matcher"
 
 
 def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
@@ -97,7 +98,7 @@ class DeepFMapModule(pl.LightningModule):
                  inputs, loss: UnsupervisedFMapLoss, mode: str = "unsupervised", lr: float = 1e-3,
                  augment_deg: float = 10.0, seed: int = 0, val_truth: list[np.ndarray] | None = None,
                  soft_error: dict | None = None, partial_area_ratio: float | None = None,
-                 coupling_samples: int | None = None):
+                 coupling_samples: int | None = None, matcher_config: dict | None = None):
         super().__init__()
         if mode not in LOSSES:
             raise KneeFMError(f"model.loss must be one of {LOSSES}, got {mode!r}")
@@ -106,6 +107,12 @@ class DeepFMapModule(pl.LightningModule):
         self.augment_deg, self.rng = float(augment_deg), np.random.default_rng(seed)
         self.val_truth, self.soft, self.partial = val_truth, soft_error, partial_area_ratio
         self.coupling_samples = coupling_samples
+        self.matcher_config = matcher_config
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        """Every checkpoint carries what :func:`load_deep_fmap_matcher` needs to rebuild the matcher."""
+        if self.matcher_config is not None:
+            checkpoint[MATCHER_CONFIG_KEY] = self.matcher_config
 
     def _augmented(self, shape: DeepShape) -> DeepShape:
         if self.augment_deg <= 0:
@@ -193,6 +200,56 @@ def _soft_error_data(cfg: DictConfig, shapes: list, frame: TemplateFrame) -> dic
             "n_samples": int(mcfg.n_samples), "weight": float(mcfg.soft_error_weight)}
 
 
+def matcher_config(net: DeepFMapNet, inputs, frame: TemplateFrame, k_eig: int, pointmap: str, tta_steps: int,
+                   tta_lr: float, loss_kwargs: dict, partial_area_ratio: float | None,
+                   coupling_samples: int | None, fm_params: dict) -> dict:
+    """Plain-value description of a :class:`DeepFMapMatcher` (what a checkpoint stores)."""
+    return {"net": dict(net.config), "inputs": list(inputs),
+            "frame": {"centre": [float(c) for c in frame.centre], "scale": float(frame.scale)},
+            "k_eig": int(k_eig), "pointmap": str(pointmap), "tta_steps": int(tta_steps), "tta_lr": float(tta_lr),
+            "loss": dict(loss_kwargs), "partial_area_ratio": partial_area_ratio,
+            "coupling_samples": coupling_samples, "fm_params": dict(fm_params)}
+
+
+def matcher_from_config(net: DeepFMapNet, config: dict, shot_fn=None) -> DeepFMapMatcher:
+    """The :class:`DeepFMapMatcher` described by :func:`matcher_config` around a (trained) ``net``.
+
+    ``shot_fn`` (``Shape -> (n, 352)``) defaults to an uncached SHOT when ``"shot"`` is an input."""
+    if shot_fn is None and "shot" in config["inputs"]:
+        from kneefm.descriptors import compute_descriptor
+
+        def shot_fn(shape):
+            return compute_descriptor("shot", shape)
+    frame = TemplateFrame(np.asarray(config["frame"]["centre"], dtype=np.float64), float(config["frame"]["scale"]))
+    return DeepFMapMatcher(net.cpu(), config["inputs"], frame, k_eig=config["k_eig"], shot_fn=shot_fn,
+                           pointmap=config["pointmap"], tta_steps=config["tta_steps"], tta_lr=config["tta_lr"],
+                           loss=UnsupervisedFMapLoss(**config["loss"]),
+                           partial_area_ratio=config["partial_area_ratio"],
+                           coupling_samples=config["coupling_samples"], **config["fm_params"])
+
+
+def load_deep_fmap_matcher(path: str | Path, shot_fn=None) -> DeepFMapMatcher:
+    """A trained ``deep_fmap`` matcher from its checkpoint file alone (``checkpoints/<S>/best.ckpt``).
+
+    Example: ``load_deep_fmap_matcher(run / "checkpoints/FC/best.ckpt").match(template, subject)``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise KneeFMError("checkpoint file not found", path=str(path))
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: say which
+        raise KneeFMError(f"cannot read the checkpoint ({type(exc).__name__}: {exc})", path=str(path)) from exc
+    config = checkpoint.get(MATCHER_CONFIG_KEY) if isinstance(checkpoint, dict) else None
+    if config is None:
+        raise KneeFMError(f"not a deep_fmap checkpoint of this kneefm version (no {MATCHER_CONFIG_KEY!r} entry; "
+                          "checkpoints written before it was added cannot be reloaded alone)", path=str(path))
+    net = DeepFMapNet(**config["net"])
+    state = {k[len("net."):]: v for k, v in checkpoint["state_dict"].items() if k.startswith("net.")}
+    net.load_state_dict(state)
+    return matcher_from_config(net, config, shot_fn)
+
+
 def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -> StructureMatchers:
     """Train one :class:`DeepFMapNet` per structure and return a matcher dispatching on structure."""
     from kneefm.descriptors import compute_descriptor
@@ -206,7 +263,8 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
     def shot_fn(shape):
         return compute_descriptor("shot", shape, cache_dir=cache)
 
-    loss = UnsupervisedFMapLoss(**OmegaConf.to_container(mcfg.unsupervised, resolve=True))
+    loss_kwargs = OmegaConf.to_container(mcfg.unsupervised, resolve=True)
+    loss = UnsupervisedFMapLoss(**loss_kwargs)
     gt = ground_truth_for(shape_data.dataset)
     matchers = {}
     for structure in shape_data.structures:
@@ -230,8 +288,11 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
         partial = None if partial is None else float(partial)
         samples = mcfg.get("coupling_samples")
         samples = None if samples is None else int(samples)
+        config = matcher_config(net, inputs, frame, k_eig, str(mcfg.pointmap), int(mcfg.tta_steps),
+                                float(mcfg.tta_lr), loss_kwargs, partial, samples, params)
         module = DeepFMapModule(net, train_shapes, val_shapes, inputs, loss, str(mcfg.loss), float(mcfg.lr),
-                                float(mcfg.augment_rotation_deg), int(cfg.seed), val_truth, soft, partial, samples)
+                                float(mcfg.augment_rotation_deg), int(cfg.seed), val_truth, soft, partial, samples,
+                                matcher_config=config)
         ckpt_dir = output_dir / "checkpoints" / structure
         callbacks = [pl.callbacks.ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor="val/loss", mode="min",
                                                   save_last=True)] if val_ids else []
@@ -249,8 +310,5 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
         if best and mcfg.get("use_best", True):
             state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
             module.load_state_dict(state)
-        matchers[structure] = DeepFMapMatcher(module.net.cpu(), inputs, frame, k_eig=k_eig, shot_fn=shot_fn,
-                                              pointmap=str(mcfg.pointmap), tta_steps=int(mcfg.tta_steps),
-                                              tta_lr=float(mcfg.tta_lr), loss=loss, partial_area_ratio=partial,
-                                              coupling_samples=samples, **params)
+        matchers[structure] = matcher_from_config(module.net, config, shot_fn)
     return StructureMatchers(matchers)
