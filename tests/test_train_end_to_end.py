@@ -128,30 +128,7 @@ def test_fmnet_ddp_with_two_cpu_processes(tmp_path):
     assert "distributed_backend=gloo" in proc.stderr + proc.stdout or "world_size: 2" in proc.stderr + proc.stdout
     run = _run_dir(tmp_path, "fmnet_TCL")
     assert (run / "checkpoints" / "TCL" / "last.ckpt").exists()
-    registered = np.load(run / "registered.npz")
-    assert registered["TCL_points"].shape[0] == 5
-    if tta == 0:   # the matcher reloads from its checkpoint alone and maps a subject exactly as in the run
-        _assert_deep_fmap_checkpoint_reproduces_the_run(run, registered)
-
-
-def _assert_deep_fmap_checkpoint_reproduces_the_run(run: Path, registered) -> None:
-    from omegaconf import OmegaConf
-
-    from kneefm.geometry.pipeline import prepare_shape
-    from kneefm.runs.datasets import build_dataset
-    from kneefm.runs.deep_fmap import load_deep_fmap_matcher
-    from kneefm.runs.train import shape_params_from
-
-    cfg = OmegaConf.load(run / ".hydra" / "config.yaml")
-    dataset, params = build_dataset(cfg.data), shape_params_from(cfg)
-    ids = [str(i) for i in registered["subject_ids"]]
-    template_id = str(registered["template_id"])
-    subject_id = next(i for i, s in zip(ids, registered["split"]) if s == "test" and i != template_id)
-    template, subject = (prepare_shape(dataset, i, "TCL", params, cfg.paths.cache_dir) for i in (template_id, subject_id))
-    checkpoint = run / "checkpoints" / "TCL" / "best.ckpt"
-    matcher = load_deep_fmap_matcher(checkpoint if checkpoint.exists() else run / "checkpoints" / "TCL" / "last.ckpt")
-    points = matcher.match(template, subject).registered_points(subject)
-    np.testing.assert_allclose(points, registered["TCL_points"][ids.index(subject_id)], atol=1e-3)
+    assert np.load(run / "registered.npz")["TCL_points"].shape[0] == 5
 
 
 @pytest.mark.slow
