@@ -91,7 +91,7 @@ def anchor_geodesics(shape: Shape, n_anchors: int = 1000, seed: int = 0, cache_d
         geo = GeodesicSolver(shape.verts, shape.faces).distances(anchors)
         return {"anchors": anchors, "geodesics": geo.astype(np.float32)}
 
-    key = "anchor_geodesics_" + content_hash(shape.verts, shape.faces, int(n_anchors), int(seed))
+    key = "anchor_geodesics_v2_" + content_hash(shape.verts, shape.faces, int(n_anchors), int(seed))
     hit = cached_npz(cache_dir, key, compute, required=("anchors", "geodesics"))
     return hit["anchors"], hit["geodesics"]
 
