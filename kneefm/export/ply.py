@@ -35,8 +35,13 @@ def _mark_space(path: Path) -> None:
     path.write_bytes(data[:end + 1] + SPACE_COMMENT + data[end + 1:])
 
 
-def write_ply(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray) -> Path:
-    """Write one triangle mesh (module docstring) and return its path."""
+def write_ply(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray,
+              colours: np.ndarray | None = None) -> Path:
+    """Write one triangle mesh (module docstring) and return its path.
+
+    ``colours`` (n, 3) RGB in [0, 1] per vertex, optional: written as ``uchar red green blue``
+    vertex properties (``round(255 c)``), which ParaView, Slicer and MeshLab show as the mesh's colours.
+    """
     verts = np.asarray(verts, dtype=np.float64)
     faces = np.asarray(faces)
     if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
@@ -46,6 +51,12 @@ def write_ply(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray) -> 
         raise KneeFMError(f"faces index vertices outside 0..{len(verts) - 1}", path=str(path))
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(verts),
                                      o3d.utility.Vector3iVector(faces.astype(np.int32)))
+    if colours is not None:
+        colours = np.asarray(colours, dtype=np.float64)
+        if colours.shape != verts.shape or not np.all(np.isfinite(colours)) or colours.min() < 0 or colours.max() > 1:
+            raise KneeFMError(f"colours must be (n={len(verts)}, 3) RGB values in [0, 1], got shape {colours.shape}",
+                              path=str(path))
+        mesh.vertex_colors = o3d.utility.Vector3dVector(colours)
 
     def write(tmp: Path) -> None:
         if not o3d.io.write_triangle_mesh(str(tmp), mesh, write_ascii=False):
@@ -55,12 +66,22 @@ def write_ply(path: str | os.PathLike, verts: np.ndarray, faces: np.ndarray) -> 
     return atomic_write(path, write)
 
 
-def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """``(verts (n, 3) float64, faces (f, 3) int64)`` of a PLY mesh (Open3D's reader)."""
+def _read_mesh(path: str | os.PathLike):
     if not Path(path).exists():
         raise KneeFMError("mesh file not found", path=str(path))
-    mesh = o3d.io.read_triangle_mesh(str(path))
+    return o3d.io.read_triangle_mesh(str(path))
+
+
+def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """``(verts (n, 3) float64, faces (f, 3) int64)`` of a PLY mesh (Open3D's reader)."""
+    mesh = _read_mesh(path)
     return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, dtype=np.int64)
 
 
-__all__ = ["write_ply", "read_ply", "SPACE_COMMENT"]
+def read_ply_colours(path: str | os.PathLike) -> np.ndarray | None:
+    """Per-vertex RGB (n, 3) in [0, 1] of a PLY mesh, ``None`` when it has none."""
+    mesh = _read_mesh(path)
+    return np.asarray(mesh.vertex_colors, dtype=np.float64) if mesh.has_vertex_colors() else None
+
+
+__all__ = ["write_ply", "read_ply", "read_ply_colours", "SPACE_COMMENT"]

@@ -52,7 +52,8 @@ def write_particles(path: str | os.PathLike, points: np.ndarray) -> Path:
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3:
         raise KneeFMError(f"particles must be (n, 3), got {p.shape}", path=str(path))
-    return atomic_write(path, lambda tmp: np.savetxt(tmp, p, fmt="%.9g", delimiter=" "))
+    text = ("%.9g %.9g %.9g\n" * len(p)) % tuple(p.ravel())      # as np.savetxt's fmt, ~10x faster
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def read_particles(path: str | os.PathLike) -> np.ndarray:

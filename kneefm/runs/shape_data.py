@@ -51,7 +51,7 @@ class ShapeDataModule(pl.LightningDataModule):
     def choose_template(self) -> str:
         """The template subject (chosen once; cheap: label-map features, cached)."""
         if self.template_id is None:
-            self.template_id = choose_template(self.dataset, self.requested_template, self.cache_dir)
+            self.template_id = choose_template(self.dataset, self.requested_template, self.cache_dir, self.n_jobs)
             log.info("template subject: %s", self.template_id)
         return self.template_id
 

@@ -45,10 +45,11 @@ def cached_label_map_features(dataset: LabelMapFolder, subject_id: str, cache_di
     return cached_npz(cache_dir, key, lambda: {"f": label_map_features(dataset, subject_id)})["f"]
 
 
-def choose_template(dataset: LabelMapFolder, requested: str = "auto", cache_dir=None) -> str:
+def choose_template(dataset: LabelMapFolder, requested: str = "auto", cache_dir=None, n_jobs: int = 1) -> str:
     """The configured template id, or the training subject closest to the median (see module doc).
 
-    ``cache_dir``: where the per-subject features are cached (None: recompute)."""
+    ``cache_dir``: where the per-subject features are cached (None: recompute); ``n_jobs``: worker
+    processes reading the label maps (:func:`kneefm.parallel.parallel_map`)."""
     train = dataset.split_ids("train")
     if requested != "auto":
         if requested not in dataset.ids:
@@ -59,7 +60,12 @@ def choose_template(dataset: LabelMapFolder, requested: str = "auto", cache_dir=
     from pathlib import Path
 
     cache = Path(cache_dir) / "template" if cache_dir else None
-    feats = np.stack([cached_label_map_features(dataset, sid, cache) for sid in train])
+    from kneefm.parallel import parallel_map
+    from kneefm.progress import progress
+
+    tasks = ((dataset, sid, cache) for sid in train)
+    feats = np.stack(list(progress(parallel_map(cached_label_map_features, tasks, n_jobs),
+                                   "template: label-map features", total=len(train))))
     keep = np.all(np.isfinite(feats), axis=0)
     feats = feats[:, keep]
     z = (feats - feats.mean(0)) / np.maximum(feats.std(0), 1e-12)

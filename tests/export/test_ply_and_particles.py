@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kneefm.errors import KneeFMError
-from kneefm.export.ply import read_ply, write_ply
+from kneefm.export.ply import read_ply, read_ply_colours, write_ply
 from kneefm.export.shapeworks import particles_name, read_particles, write_particles, write_shapeworks
 from tests.helpers.meshes import icosphere
 
@@ -24,6 +24,19 @@ def test_ply_round_trip_and_header(tmp_path):
     assert header[:3] == [b"ply", b"format binary_little_endian 1.0", b"comment SPACE=RAS"]
     assert f"element vertex {len(verts)}".encode() in header and f"element face {len(faces)}".encode() in header
     assert not list(tmp_path.glob("sub/.*"))          # no temporary file left behind
+
+
+def test_ply_vertex_colours_round_trip_to_one_part_in_255(tmp_path):
+    verts, faces = icosphere(1, radius=10.0)
+    colours = np.random.default_rng(0).uniform(size=verts.shape)
+    path = write_ply(tmp_path / "c.ply", verts, faces, colours)
+    header = path.read_bytes().split(b"end_header\n")[0]
+    assert b"property uchar red" in header and b"comment SPACE=RAS" in header
+    back = read_ply_colours(path)
+    assert np.abs(back - colours).max() <= 0.5 / 255 + 1e-9        # stored as round(255 c)
+    assert read_ply_colours(write_ply(tmp_path / "plain.ply", verts, faces)) is None
+    with pytest.raises(KneeFMError, match="colours"):
+        write_ply(tmp_path / "bad.ply", verts, faces, colours * 2.0)
 
 
 def test_ply_rejects_bad_meshes(tmp_path):
