@@ -5,7 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from kneefm.runs.preflight import register_resolvers
 from tests.helpers.meshes import icosphere  # noqa: F401  (re-exported for older imports)
+
+register_resolvers()   # ${kneefm_run_id:}, ${kneefm_on_terminal:}: as train.py does before composing a config
 
 
 @pytest.fixture

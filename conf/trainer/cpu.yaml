@@ -10,5 +10,7 @@ check_val_every_n_epoch: null
 deterministic: true
 log_every_n_steps: 10
 enable_model_summary: false
+# Lightning's progress bar on a terminal only; log files get kneefm's progress lines
+enable_progress_bar: ${kneefm_on_terminal:}
 fast_dev_run: false
 default_root_dir: ${paths.output_dir}

@@ -46,6 +46,7 @@ from kneefm.errors import KneeFMError
 RUN_OUTPUTS = ("run.yaml", "metrics.json", "registered.npz", "ssm.json")
 #: name of the OmegaConf resolver behind unique run directories
 RUN_ID_RESOLVER = "kneefm_run_id"
+TERMINAL_RESOLVER = "kneefm_on_terminal"
 
 
 # ---------------------------------------------------------------------------------- run directories
@@ -56,11 +57,23 @@ def run_id() -> str:
     return f"{now:%Y-%m-%d_%H-%M-%S}-{now:%f}_{secrets.token_hex(2)}"
 
 
+def on_a_terminal() -> bool:
+    """Whether standard error is an interactive terminal (Lightning's progress bar is only drawn
+    there; in a log file kneefm's own progress lines say the same, :mod:`kneefm.progress`)."""
+    import sys
+
+    stream = sys.stderr
+    return bool(getattr(stream, "isatty", None) and stream.isatty())
+
+
 def register_resolvers() -> None:
     """Register ``${kneefm_run_id:}`` (:func:`run_id`), cached so that every use in one config (and
-    in the sweep configs Hydra derives from it) gives the same value; idempotent."""
+    in the sweep configs Hydra derives from it) gives the same value, and ``${kneefm_on_terminal:}``
+    (:func:`on_a_terminal`); idempotent."""
     if not OmegaConf.has_resolver(RUN_ID_RESOLVER):
         OmegaConf.register_new_resolver(RUN_ID_RESOLVER, run_id, use_cache=True)
+    if not OmegaConf.has_resolver(TERMINAL_RESOLVER):
+        OmegaConf.register_new_resolver(TERMINAL_RESOLVER, on_a_terminal, use_cache=True)
 
 
 def check_fresh_output_dir(output_dir: str | Path) -> Path:

@@ -328,6 +328,11 @@ BAD_SETTINGS = [
     (["data.plate_variation=wild"], "data.plate_variation=wild is not one of the choices"),
     (["data=folder", "data.root=/x", "data.max_subjects=0"], "data.max_subjects=0 is out of range"),
     (["descriptor.params.radius_rel=0"], "descriptor.params.radius_rel=0 is out of range"),
+    (["n_jobs=0"], "n_jobs=0 is out of range: expected a worker count >= 1, or -1"),
+    (["n_jobs=two"], "n_jobs=two is not an integer"),
+    (["method=fm_procrustes", "method.params.k=50"], "method.params.k=50 exceeds shape.k=35"),
+    (["method=fm_optimization", "+method.params.zoomout_k_max=80"], "method.params.zoomout_k_max=80 exceeds shape.k=35"),
+    (["method=deep_fmap", "model.k_eig=128"], "model.k_eig=128 exceeds shape.k=35"),
 ]
 
 

@@ -70,15 +70,49 @@ def test_regularise_and_complete_a_new_subject(trained):
     (out,) = _subject_dirs(logs)
     assert sorted(p.name for p in out.iterdir()) == ["completed.nii.gz", "predicted_TCM.ply",
                                                     "predicted_TCM_std.npy", "report.json"]
-    from kneefm.export.ply import read_ply
+    from kneefm.export.ply import read_ply, read_ply_colours
     verts, _ = read_ply(out / "predicted_TCM.ply")
     std = np.load(out / "predicted_TCM_std.npy")
     assert std.shape == (len(verts),) and (std > 0).all()
+    colours = read_ply_colours(out / "predicted_TCM.ply")       # the sd on cividis: largest sd brightest
+    assert colours is not None and colours[np.argmax(std)].sum() > colours[np.argmin(std)].sum()
     report = json.loads((out / "report.json").read_text())
     assert list(report["predicted"]) == ["TCM"] and report["observed"] == ["FB", "TB", "FC", "TCL"]
     assert report["fit_rms_observed_mm"] < 10 and report["predicted"]["TCM"]["max_sd_mm"] == pytest.approx(std.max())
     completed = read_label_map(out / "completed.nii.gz").labels
     assert (completed == 4).sum() > 0 and np.array_equal(completed[labels != 0], labels[labels != 0])
+
+
+def test_a_left_knee_with_one_tibial_label_is_mirrored_split_and_written_back_in_its_own_terms(trained):
+    """A left knee (the right knee's label map reflected in world x) whose plates share one label:
+    mirrored onto the model's right knees, split, fitted as well as the right knee, and every output
+    in the left knee's frame and label convention."""
+    from kneefm.data.sides import mirror_affine
+    from kneefm.export.ply import read_ply
+
+    tmp, run_dir, data = trained
+    lm = read_label_map(sorted((data / "images").glob("*.nii.gz"))[2])
+    labels = np.where(np.isin(lm.labels, (4, 5)), 9, lm.labels)              # TCM, TCL -> one label 9
+    write_label_map(tmp / "sides" / "right.nii.gz", labels, lm.affine)
+    left = write_label_map(tmp / "sides" / "left.nii.gz", labels, mirror_affine(lm.affine))
+    (tmp / "sides.csv").write_text("id,side\nleft,left\nright,right\n")
+    logs = tmp / "logs_sides"
+    proc = _run("predict.py", f"run={run_dir}", f"input={left.parent}", "task=regularise", f"paths.log_dir={logs}",
+                f"predict.knee_sides={tmp / 'sides.csv'}", "predict.split_tibial_cartilage=9")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    outs = {p.name: p for p in _subject_dirs(logs)}
+    reports = {k: json.loads((p / "report.json").read_text()) for k, p in outs.items()}
+    assert reports["left"]["mirrored"] and not reports["right"]["mirrored"]
+    for name in ("FB", "TCM", "TCL"):      # the mirrored, split left knee fits as the right knee does
+        dl, dr = (reports[k]["scores"][name]["model_fit"]["dice"] for k in ("left", "right"))
+        assert abs(dl - dr) < 0.02, (name, dl, dr)
+        assert reports["left"]["scores"][name]["regularised"]["dice"] > 0.5, name
+    fit_left, _ = read_ply(outs["left"] / "fit_FB.ply")      # in the left knee's world frame: x reflected
+    fit_right, _ = read_ply(outs["right"] / "fit_FB.ply")
+    np.testing.assert_allclose(fit_left.mean(0), fit_right.mean(0) * [-1, 1, 1], atol=1.0)
+    written = read_label_map(outs["left"] / "regularised.nii.gz")
+    assert np.allclose(written.affine, mirror_affine(lm.affine))
+    assert set(np.unique(written.labels)) <= {0, 1, 2, 3, 9} and (written.labels == 9).sum() > 0
 
 
 def test_a_label_map_of_another_convention_is_one_clear_line(trained):
