@@ -190,6 +190,20 @@ class NonEmpty:
         return "a non-empty list"
 
 
+@dataclass(frozen=True)
+class Workers:
+    """A worker count as joblib reads it: ``n >= 1`` workers, or ``-1`` (one per core), ``-2`` (all
+    but one), ...; ``0`` means nothing."""
+
+    def problem(self, value) -> str | None:
+        if isinstance(value, bool) or not isinstance(value, int):
+            return "is not an integer"
+        return "is out of range" if value == 0 else None
+
+    def expected(self) -> str:
+        return "a worker count >= 1, or -1 for one per core (-2: all but one, ...)"
+
+
 FLAG = OneOf((True, False))
 FRACTION = Number(0, 1)                                   # [0, 1]
 PART = Number(0, 1, open_low=True)                        # (0, 1]
@@ -238,6 +252,7 @@ SSM_OPTIONS: dict[str, Any] = {
 RUN_OPTIONS: dict[str, Any] = {
     # train.yaml
     "seed": INTEGER,
+    "n_jobs": Workers(),
     "torch_threads": COUNT_OR_NULL,
     "reuse_registration": FLAG,
     "shape.target_faces": COUNT,
@@ -332,6 +347,16 @@ RUN_OPTIONS: dict[str, Any] = {
 }
 
 
+#: ``key -> bound key``: a value that may not exceed another's (spectral sizes cannot exceed the
+#: eigenpairs every shape stores, ``shape.k``; DiffusionNet's ``k_eig`` would be cut to it silently)
+RUN_LIMITS: dict[str, str] = {
+    "method.params.k": "shape.k",
+    "method.params.zoomout_k_max": "shape.k",
+    "method.params.zoomout_k_start": "shape.k",
+    "model.k_eig": "shape.k",
+}
+
+
 # ---------------------------------------------------------------------------------- checking
 _ABSENT = object()
 
@@ -393,7 +418,21 @@ def validate_ssm(ssm_cfg) -> None:
     check_options(ssm_cfg, SSM_OPTIONS, prefix="ssm")
 
 
+def check_limits(node, limits: Mapping[str, str]) -> None:
+    """Raise :class:`KneeFMError` for the first ``key`` of ``limits`` whose value exceeds its bound
+    key's (both present and numbers; rules of their own are checked by :func:`check_options`)."""
+    for key, bound_key in limits.items():
+        bounds = [b for _, b in values_at(node, bound_key) if isinstance(b, (int, float))]
+        for name, value in values_at(node, key):
+            if bounds and isinstance(value, (int, float)) and value > bounds[0]:
+                raise KneeFMError(f"{name}={_shown(value)} exceeds {bound_key}={_shown(bounds[0])}: expected at "
+                                  f"most {bound_key} (raise {bound_key}, the eigenpairs every shape stores, or lower "
+                                  f"{name})")
+
+
 def validate_config(cfg) -> None:
-    """Every check of a ``train.py`` run config: :func:`validate_ssm`, then :data:`RUN_OPTIONS`."""
+    """Every check of a ``train.py`` run config: :func:`validate_ssm`, :data:`RUN_OPTIONS`, then
+    :data:`RUN_LIMITS`."""
     validate_ssm(cfg.ssm)
     check_options(cfg, RUN_OPTIONS)
+    check_limits(cfg, RUN_LIMITS)
