@@ -42,7 +42,8 @@ from kneefm.correspondence.orientation import (aligned_geometry, extrinsic_chann
                                                rigid_prealign)
 from kneefm.correspondence.pointmap import spectral_embeddings
 from kneefm.correspondence.refine import REFINEMENTS, refine
-from kneefm.correspondence.surface_points import SurfacePoints, closest_points_on_surface, precise_pointmap
+from kneefm.correspondence.surface_points import (SurfacePoints, closest_points_on_surface, precise_pointmap,
+                                                  relax_collapsed_faces)
 from kneefm.correspondence.validation import check_descriptors, check_spectrum
 from kneefm.errors import KneeFMError
 from kneefm.geometry.shape import Shape
@@ -170,7 +171,8 @@ class ICPMatcher(Matcher):
         if self.surface_points:            # the closest point of the subject's surface, not its nearest vertex
             t1 = time.perf_counter()
             moved = template.verts @ res.transform[:3, :3].T + res.transform[:3, 3]
-            surface = closest_points_on_surface(subject.verts, subject.faces, moved)
+            surface = relax_collapsed_faces(closest_points_on_surface(subject.verts, subject.faces, moved),
+                                            template, subject.verts, subject.faces)
             timings["surface"] = time.perf_counter() - t1
         return MatchResult(t2s=t2s, C=None, timings=timings, surface=surface,
                            extras={"transform": res.transform, "icp_score": res.score,
@@ -265,7 +267,8 @@ class FunctionalMapMatcher(Matcher):
         src, dst = spectral_embeddings(C, template, subject)
         if emb_T is not None:
             src, dst = np.concatenate([src, emb_T], axis=1), np.concatenate([dst, emb_S], axis=1)
-        return precise_pointmap(src, dst, subject.faces, t2s)
+        return relax_collapsed_faces(precise_pointmap(src, dst, subject.faces, t2s), template, subject.verts,
+                                     subject.faces)
 
     def match_prealigned(self, template: Shape, subject: Shape, F_T: np.ndarray, F_S: np.ndarray,
                          transform: np.ndarray, timings: dict[str, float] | None = None) -> MatchResult:

@@ -18,6 +18,11 @@ coordinates, :class:`SurfacePoints`):
   the vertex-to-vertex map, which contains its optimum whenever the nearest vertex does; the
   result is never farther in the embedding than that vertex (a corner of every such triangle).
 
+Both can fold: several template vertices land on one subject vertex, edge or crease (a thin
+shell's rim), and their faces lose their area. :func:`relax_collapsed_faces` spreads the corners of
+such faces along the surface by a few umbrella steps; every matcher applies it to its surface
+points.
+
 Shapes: ``triangles`` (n,) int64 face ids, ``barycentric`` (n, 3) float64, rows summing to 1,
 weights of the triangle's three corners in the order of ``faces[triangles]``.
 """
@@ -28,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kneefm.geometry.shape import Shape
 from kneefm.errors import KneeFMError
 
 
@@ -73,6 +79,41 @@ def closest_points_on_surface(verts: np.ndarray, faces: np.ndarray, queries: np.
     uv = found["primitive_uvs"].numpy().astype(np.float64)
     bary = np.clip(np.c_[1.0 - uv.sum(axis=1), uv], 0.0, 1.0)
     return SurfacePoints(triangles, bary / bary.sum(axis=1, keepdims=True))
+
+
+def relax_collapsed_faces(surface: SurfacePoints, template: Shape, verts: np.ndarray, faces: np.ndarray,
+                          collapse_ratio: float = 0.01, n_iter: int = 3) -> SurfacePoints:
+    """Spread the registered points of template faces that collapsed onto the subject's surface.
+
+    A closest-point or embedding projection sends several template vertices to one subject
+    vertex, edge or crease (a thin shell's rim, a ridge): their faces lose their area (zero-area,
+    duplicated points). A registered face is *collapsed* when its area is below
+    ``collapse_ratio`` times the face's area on the template. Each of its corners ``v`` takes one
+    umbrella step on the surface, ``p_v <- closest surface point to mean_{u ~ v} p_u`` (the mean
+    over its template neighbours), ``n_iter`` times (collapsed faces re-detected each time); every
+    other point is left where it was. Uses only the template's connectivity and the registered
+    points, so it moves with any rigid motion of the subject.
+
+    Shapes: surface of the template's n_T vertices on the subject mesh ``(verts, faces)``.
+    """
+    from kneefm.geometry.mesh_ops import face_normals_and_areas, vertex_adjacency
+
+    _, template_area = face_normals_and_areas(template.verts, template.faces)
+    adjacency = vertex_adjacency(template.n_verts, template.faces)
+    degree = np.maximum(np.asarray(adjacency.sum(axis=1)).ravel(), 1.0)
+    triangles, barycentric = surface.triangles.copy(), surface.barycentric.copy()
+    points = SurfacePoints(triangles, barycentric).positions(verts, faces)
+    for _ in range(int(n_iter)):
+        _, area = face_normals_and_areas(points, template.faces)
+        collapsed = area < collapse_ratio * template_area
+        if not collapsed.any():
+            break
+        moving = np.unique(template.faces[collapsed])
+        target = (adjacency[moving] @ points) / degree[moving, None]
+        moved = closest_points_on_surface(verts, faces, target)
+        triangles[moving], barycentric[moving] = moved.triangles, moved.barycentric
+        points[moving] = moved.positions(verts, faces)
+    return SurfacePoints(triangles, barycentric)
 
 
 def project_onto_triangles(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray

@@ -95,3 +95,43 @@ def test_registration_quality_counts_duplicates_and_zero_area_faces():
 def test_surface_points_nearest_corner():
     sp = SurfacePoints(np.array([1, 0]), np.array([[0.1, 0.7, 0.2], [0.5, 0.25, 0.25]]))
     assert sp.nearest_corner(np.array([[0, 1, 2], [3, 4, 5]])).tolist() == [4, 0]
+
+
+def test_collapsed_faces_are_spread_on_the_surface_and_nothing_else_moves():
+    """Three faces' corners folded onto one surface point (a rim fold): after relaxing, no face of
+    the registered mesh is collapsed, every point lies on the subject, untouched points stay, and
+    the result moves with a rigid motion of the subject."""
+    from kneefm.correspondence.surface_points import relax_collapsed_faces
+    from kneefm.geometry.build import make_shape
+    from kneefm.geometry.mesh_ops import face_normals_and_areas
+    from tests.helpers.meshes import icosphere
+
+    tv, tf = icosphere(3, radius=20.0)
+    template = make_shape(tv, tf, k=6)
+    sv, sf = icosphere(4, radius=21.0)
+    surface = closest_points_on_surface(sv, sf, template.verts)
+    fold = np.unique(template.faces[[0, 1, 2]])                     # the corners of three adjacent faces
+    folded_at = closest_points_on_surface(sv, sf, template.verts[fold[:1]] * 21 / 20)
+    surface.triangles[fold] = folded_at.triangles[0]
+    surface.barycentric[fold] = folded_at.barycentric[0]
+    before = surface.positions(sv, sf)
+    _, tmpl_area = face_normals_and_areas(template.verts, template.faces)
+    assert (face_normals_and_areas(before, template.faces)[1] < 0.01 * tmpl_area).sum() >= 3
+
+    relaxed = relax_collapsed_faces(surface, template, sv, sf)
+    after = relaxed.positions(sv, sf)
+    _, area = face_normals_and_areas(after, template.faces)
+    assert np.all(area >= 0.01 * tmpl_area)
+    far = np.setdiff1d(np.arange(template.n_verts), np.unique(np.r_[fold, template.faces[np.isin(
+        template.faces, fold).any(1)].ravel()]))
+    np.testing.assert_array_equal(after[far], before[far])          # only the fold and its ring may move
+    on_surface = closest_points_on_surface(sv, sf, after).positions(sv, sf)
+    np.testing.assert_allclose(after, on_surface, atol=1e-4)
+
+    angle = np.radians(25.0)
+    R = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    t = np.array([40.0, -7.0, 3.0])
+    moved_sv = sv @ R.T + t
+    moved = SurfacePoints(surface.triangles.copy(), surface.barycentric.copy())
+    moved_after = relax_collapsed_faces(moved, template, moved_sv, sf).positions(moved_sv, sf)
+    np.testing.assert_allclose(moved_after, after @ R.T + t, atol=1e-3)
