@@ -58,12 +58,32 @@ def lumped_mass(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return mass
 
 
+def shift_invert_operator(matrix: sp.spmatrix) -> spla.LinearOperator:
+    """``x -> matrix^{-1} x`` for a sparse symmetric positive definite ``matrix`` (n, n).
+
+    One sparse LU (SuperLU) in symmetric mode: a minimum-degree ordering of ``A + A.T`` and
+    diagonal pivots (no pivoting is needed for an SPD matrix), about half the fill of the
+    default column ordering that ``eigsh(sigma=...)`` factorises with, so both the
+    factorisation and each of the ~100 solves of a Lanczos run are faster.
+    """
+    lu = spla.splu(sp.csc_matrix(matrix), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    n = matrix.shape[0]
+    return spla.LinearOperator((n, n), matvec=lu.solve, matmat=lu.solve, dtype=np.float64)
+
+
 def eigenpairs(stiffness: sp.spmatrix, mass: np.ndarray, k: int = 35,
                sigma: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` smallest eigenpairs of ``W phi = lambda M phi`` by shift-invert Lanczos.
 
-    The shift ``sigma`` defaults to a small negative number (``-1e-3 * mean(diag W / m)``) so that
-    ``W - sigma M`` is positive definite even though ``W`` is singular.
+    With ``M = diag(mass)`` the problem is solved in its symmetric standard form
+    ``S y = lambda y``, ``S = M^{-1/2} W M^{-1/2}``, ``phi = M^{-1/2} y`` (orthonormal ``y`` give
+    M-orthonormal ``phi``): ARPACK's shift-invert mode on ``(S - sigma I)^{-1}``
+    (:func:`shift_invert_operator`) needs no products with ``M``. The shift ``sigma`` defaults
+    to a small negative number (``-1e-3 * mean(diag W / m)``) so that ``S - sigma I`` is positive
+    definite even though ``W`` is singular. The Lanczos start vector is a fixed pseudo-random
+    one (seed 0): deterministic, and never an eigenvector (the constant vector is one, which
+    makes ARPACK restart from its own random vector).
 
     Shapes:
         stiffness: (n, n), mass: (n,) -> evals (k,) ascending, evecs (n, k) with
@@ -76,15 +96,18 @@ def eigenpairs(stiffness: sp.spmatrix, mass: np.ndarray, k: int = 35,
         raise KneeFMError(f"k={k} eigenpairs requested for a mesh with {n} vertices; need 1 <= k < n")
     if np.any(mass <= 0):
         raise KneeFMError(f"{int(np.sum(mass <= 0))} vertices have zero lumped mass (isolated or degenerate)")
-    M = sp.diags(mass)
     if sigma is None:
         sigma = -1e-3 * float(np.mean(stiffness.diagonal() / mass))
     if n <= 600:
         import scipy.linalg as sla
         evals, evecs = sla.eigh(stiffness.toarray(), np.diag(mass), subset_by_index=(0, k - 1))
     else:
-        v0 = np.ones(n) / np.sqrt(n)
-        evals, evecs = spla.eigsh(stiffness.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM", v0=v0)
+        scale = sp.diags(1.0 / np.sqrt(mass))
+        standard = (scale @ sp.csr_matrix(stiffness) @ scale).tocsc()
+        v0 = np.random.default_rng(0).standard_normal(n)
+        evals, y = spla.eigsh(standard, k=k, sigma=sigma, which="LM", v0=v0 / np.linalg.norm(v0),
+                              OPinv=shift_invert_operator(standard - sigma * sp.eye(n, format="csc")))
+        evecs = y / np.sqrt(mass)[:, None]
     order = np.argsort(evals)
     evals, evecs = evals[order], evecs[:, order]
     evals = np.where(np.abs(evals) < 1e-10 * max(1.0, abs(evals[-1])), 0.0, evals)

@@ -8,10 +8,21 @@ from scipy.sparse.csgraph import connected_components
 
 
 def mesh_edges(faces: np.ndarray) -> np.ndarray:
-    """Unique undirected edges ``(e, 2)`` (i < j) of a triangle mesh ``faces (f, 3)``."""
+    """Unique undirected edges ``(e, 2)`` (i < j) of a triangle mesh ``faces (f, 3)``, sorted
+    lexicographically (as ``np.unique(..., axis=0)``), in the dtype of ``faces``.
+
+    Each edge is encoded as the scalar ``i * n + j`` (``n = max index + 1``) and the unique keys
+    of that 1-D array decoded: the same rows in the same order as a row-wise ``np.unique``, about
+    ten times faster (a row-wise unique sorts a structured view).
+    """
+    faces = np.asarray(faces)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
     e = np.sort(e, axis=1)
-    return np.unique(e, axis=0)
+    if len(e) == 0:
+        return e
+    n = np.int64(e.max()) + 1
+    key = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1])
+    return np.stack([key // n, key % n], axis=1).astype(faces.dtype, copy=False)
 
 
 def face_normals_and_areas(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -44,5 +55,14 @@ def vertex_adjacency(n_verts: int, faces: np.ndarray) -> sp.csr_matrix:
 
 
 def vertex_components(n_verts: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
-    """Number of connected components and the component label of each vertex."""
-    return connected_components(vertex_adjacency(n_verts, faces), directed=False)
+    """Number of connected components and the component label of each vertex.
+
+    The graph is built from the three edges of every face as they are (an edge shared by two
+    faces is listed twice, and summed by the sparse matrix): the same sparsity pattern as
+    :func:`vertex_adjacency`, hence the same labels, without sorting the edges first.
+    """
+    faces = np.asarray(faces)
+    rows = faces.ravel()
+    cols = faces[:, [1, 2, 0]].ravel()
+    graph = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n_verts, n_verts))
+    return connected_components(graph, directed=False)

@@ -9,7 +9,8 @@ Pipeline (the paper's Section 3 "Mesh Generation"):
    rotation, shear or anisotropic spacing), faces flipped when the affine reverses handedness,
 4. merge close vertices, keep the largest connected component,
 5. quadric edge-collapse decimation (Open3D) to ``target_faces`` (default 8000, ~4K vertices),
-6. clean-up and a manifold / watertight check.
+6. clean-up and a manifold / watertight check (:func:`mesh_quality`; the self-intersection test
+   is Open3D's, in linear time: :mod:`kneefm.geometry.intersections`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kneefm.errors import KneeFMError
+from kneefm.geometry.intersections import self_intersecting
 from kneefm.geometry.mesh_ops import signed_volume, vertex_components
 
 log = logging.getLogger(__name__)
@@ -42,7 +44,9 @@ def largest_component(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
         face_label = labels[faces[:, 0]]
         keep = np.bincount(face_label).argmax()
         faces = faces[face_label == keep]
-    used = np.unique(faces)
+    used = np.zeros(len(verts), dtype=bool)
+    used[faces] = True
+    used = np.flatnonzero(used)  # = np.unique(faces)
     remap = -np.ones(len(verts), dtype=np.int64)
     remap[used] = np.arange(len(used))
     return verts[used], remap[faces]
@@ -67,13 +71,23 @@ def _cleanup(mesh, merge_tol: float):
 
 
 def mesh_quality(verts: np.ndarray, faces: np.ndarray) -> dict[str, bool | int]:
-    """Manifold / watertight flags (Open3D) and the number of components."""
+    """Manifold / watertight flags (Open3D's definitions) and the number of components.
+
+    ``edge_manifold`` (every edge in exactly two triangles) and ``vertex_manifold`` are Open3D's;
+    ``self_intersecting`` is Open3D's ``is_self_intersecting`` computed in about linear time
+    (:func:`kneefm.geometry.intersections.self_intersecting`); ``watertight`` is Open3D's
+    ``is_watertight``, which is defined as ``edge_manifold and vertex_manifold and not
+    self_intersecting`` (taken from the flags instead of running the all-pairs test again).
+    """
     mesh = _o3d_mesh(verts, faces)
+    edge_manifold = bool(mesh.is_edge_manifold(allow_boundary_edges=False))
+    vertex_manifold = bool(mesh.is_vertex_manifold())
+    intersecting = self_intersecting(verts, faces)
     return {
-        "edge_manifold": bool(mesh.is_edge_manifold(allow_boundary_edges=False)),
-        "vertex_manifold": bool(mesh.is_vertex_manifold()),
-        "watertight": bool(mesh.is_watertight()),
-        "self_intersecting": bool(mesh.is_self_intersecting()),
+        "edge_manifold": edge_manifold,
+        "vertex_manifold": vertex_manifold,
+        "watertight": edge_manifold and vertex_manifold and not intersecting,
+        "self_intersecting": intersecting,
         "n_components": int(vertex_components(len(verts), faces)[0]),
     }
 

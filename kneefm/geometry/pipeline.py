@@ -11,13 +11,16 @@ Each (subject, structure) shape is cached as ``<cache_dir>/shape_<structure>_<ke
 (the source key: the file's bytes, the structure, the label mapping, the knee side and whether it
 is mirrored: :meth:`kneefm.data.folder.LabelMapFolder.source_key`): change the file or any
 parameter and the shape is recomputed; delete the cache at any time. Files are written
-atomically (see :mod:`kneefm.cache`).
+atomically (see :mod:`kneefm.cache`). The parallel jobs are per subject
+(:func:`prepare_subject_shapes`), so a subject's label map is read once for all its structures.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from kneefm.cache import cached_npz, content_hash
 from kneefm.geometry.build import make_shape, surface_to_shape_mesh
@@ -38,40 +41,58 @@ def _shape_key(dataset, subject_id: str, structure: str, params: ShapeParams) ->
     return content_hash(*dataset.source_key(subject_id, structure), asdict(params))
 
 
-def compute_shape(dataset, subject_id: str, structure: str, params: ShapeParams) -> Shape:
-    """Read, mask, mesh (or take the given surface) and decompose one structure of one subject (no cache)."""
+def compute_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
+                  read: Callable[[], object] | None = None) -> Shape:
+    """Read, mask, mesh (or take the given surface) and decompose one structure of one subject (no cache).
+
+    ``read``: returns the subject's label map (default ``dataset.read(subject_id)``); several
+    structures of one subject share one read through it (:func:`prepare_shapes`).
+    """
     surface = getattr(dataset, "surface", None)
     if surface is not None:
         verts, faces = surface_to_shape_mesh(*surface(subject_id, structure), params.meshing,
                                              path=dataset.mesh_path(subject_id, structure), structure=structure)
     else:
-        label_map = dataset.read(subject_id)
+        label_map = dataset.read(subject_id) if read is None else read()
         mask = dataset.structure_mask(label_map, structure)
         verts, faces = mask_to_mesh(mask, label_map.affine, params.meshing, path=label_map.path, structure=structure)
     return make_shape(verts, faces, k=params.k, subject_id=subject_id, structure=structure)
 
 
 def prepare_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
-                  cache_dir: str | Path | None = None) -> Shape:
-    """One shape, from the cache when it is there."""
+                  cache_dir: str | Path | None = None, read: Callable[[], object] | None = None) -> Shape:
+    """One shape, from the cache when it is there (``read``: see :func:`compute_shape`)."""
     key = _shape_key(dataset, subject_id, structure, params)
     arrays = cached_npz(
         Path(cache_dir) / "shapes" if cache_dir else None, f"shape_{structure}_{key}",
-        lambda: compute_shape(dataset, subject_id, structure, params).to_arrays(),
+        lambda: compute_shape(dataset, subject_id, structure, params, read).to_arrays(),
         required=("verts", "faces", "evecs", "evals", "vertex_areas", "normals"))
     shape = Shape.from_arrays(arrays)
     shape.subject_id, shape.structure = subject_id, structure
     return shape
 
 
+def prepare_subject_shapes(dataset, subject_id: str, structures: tuple[str, ...], params: ShapeParams,
+                           cache_dir: str | Path | None = None) -> list[Shape]:
+    """The shapes of several structures of one subject, in ``structures`` order; its label map
+    is read once, and only if a shape is not cached."""
+    read = functools.cache(lambda: dataset.read(subject_id))
+    return [prepare_shape(dataset, subject_id, s, params, cache_dir, read) for s in structures]
+
+
 def prepare_shapes(dataset, subject_ids: list[str], structures: tuple[str, ...], params: ShapeParams,
                    cache_dir: str | Path | None = None, n_jobs: int = 1) -> dict[tuple[str, str], Shape]:
-    """All ``(subject, structure)`` shapes, computed in parallel (joblib) with a progress bar."""
+    """All ``(subject, structure)`` shapes, computed in parallel (joblib) with a progress bar.
+
+    One job per subject (:func:`prepare_subject_shapes`): with several structures, each label map
+    is read once, not once per structure."""
     from kneefm.parallel import parallel_map
 
-    jobs = [(sid, s) for sid in subject_ids for s in structures]
-    results = parallel_map(prepare_shape, ((dataset, sid, s, params, cache_dir) for sid, s in jobs), n_jobs)
+    structures = tuple(structures)
+    results = parallel_map(prepare_subject_shapes,
+                           ((dataset, sid, structures, params, cache_dir) for sid in subject_ids), n_jobs)
     shapes = {}
-    for (sid, s), shape in zip(jobs, progress(results, f"shapes {','.join(structures)}", total=len(jobs))):
-        shapes[(sid, s)] = shape
+    for sid, subject_shapes in zip(subject_ids, progress(results, f"shapes {','.join(structures)}",
+                                                         total=len(subject_ids))):
+        shapes.update({(sid, s): shape for s, shape in zip(structures, subject_shapes)})
     return shapes

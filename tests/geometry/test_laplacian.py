@@ -70,3 +70,44 @@ def test_eigenpairs_rejects_bad_k():
     W = cotangent_laplacian(verts, faces)
     with pytest.raises(ValueError, match="k="):
         eigenpairs(W, lumped_mass(verts, faces), k=len(verts))
+
+
+def _sign_fixed(evecs):
+    idx = np.argmax(np.abs(evecs), axis=0)
+    return evecs * np.sign(evecs[idx, np.arange(evecs.shape[1])])
+
+
+def test_sparse_shift_invert_matches_dense_generalised_eigh():
+    """The sparse path (n > 600: standard form, symmetric LU) against scipy's dense
+    ``eigh(W, M)`` on a perturbed sphere whose eigenvalues are all distinct."""
+    import scipy.linalg as sla
+
+    verts, faces = icosphere(3)  # 642 vertices: the sparse path
+    verts = verts * (1 + 0.05 * np.random.default_rng(0).standard_normal((len(verts), 1)))
+    W, m = cotangent_laplacian(verts, faces), lumped_mass(verts, faces)
+    evals, evecs = eigenpairs(W, m, k=20)
+    ref_vals, ref_vecs = sla.eigh(W.toarray(), np.diag(m), subset_by_index=(0, 19))
+    assert np.diff(ref_vals).min() > 1e-3 * ref_vals[-1]  # distinct: eigenvectors are unique up to sign
+    np.testing.assert_allclose(evals[0], 0.0, atol=1e-10)
+    np.testing.assert_allclose(evals[1:], ref_vals[1:], rtol=1e-10)
+    np.testing.assert_allclose(evecs, _sign_fixed(ref_vecs), atol=1e-8 * np.abs(ref_vecs).max())
+    np.testing.assert_allclose(evecs.T @ (m[:, None] * evecs), np.eye(20), atol=1e-10)
+    again = eigenpairs(W, m, k=20)  # deterministic (fixed start vector)
+    np.testing.assert_array_equal(again[0], evals)
+    np.testing.assert_array_equal(again[1], evecs)
+
+
+def test_sphere_eigenspaces_are_the_spherical_harmonics():
+    """On the unit sphere the eigenspace of l(l+1) is spanned by the degree-l harmonics: x, y, z
+    (l = 1) and xy, yz, zx, x^2 - y^2, 3 z^2 - 1 (l = 2) lie in the span of eigenvectors 1-3 / 4-8."""
+    verts, faces = icosphere(4)
+    shape = make_shape(verts, faces, k=9)
+    x, y, z = verts.T
+    m = shape.vertex_areas
+    for block, funcs in ((slice(1, 4), [x, y, z]),
+                         (slice(4, 9), [x * y, y * z, z * x, x ** 2 - y ** 2, 3 * z ** 2 - 1])):
+        phi = shape.evecs[:, block]
+        for g in funcs:
+            g = g - np.sum(m * g) / m.sum()
+            residual = g - phi @ (phi.T @ (m * g))
+            assert np.sqrt(np.sum(m * residual ** 2) / np.sum(m * g ** 2)) < 0.01

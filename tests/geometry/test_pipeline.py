@@ -56,3 +56,28 @@ def test_template_is_a_training_subject_and_configurable(tiny_phantom):
 
     with pytest.raises(KneeFMError, match="not a subject"):
         choose_template(tiny_phantom, "nobody")
+
+
+def test_each_label_map_is_read_once_for_several_structures(tiny_phantom, tmp_path, monkeypatch):
+    from kneefm.geometry.pipeline import compute_shape
+
+    reads = []
+    original = type(tiny_phantom).read
+
+    def counting_read(self, subject_id, *args, **kwargs):
+        reads.append(subject_id)
+        return original(self, subject_id, *args, **kwargs)
+
+    monkeypatch.setattr(type(tiny_phantom), "read", counting_read)
+    ids = tiny_phantom.ids[:2]
+    shapes = prepare_shapes(tiny_phantom, ids, ("TCM", "TCL", "FB"), PARAMS, tmp_path, n_jobs=1)
+    assert sorted(reads) == sorted(ids)  # one read per subject, not per structure
+    assert list(shapes) == [(sid, s) for sid in ids for s in ("TCM", "TCL", "FB")]
+    for (sid, s), shape in shapes.items():
+        alone = compute_shape(tiny_phantom, sid, s, PARAMS)  # reads the map itself
+        np.testing.assert_array_equal(shape.verts, alone.verts)
+        np.testing.assert_array_equal(shape.faces, alone.faces)
+        assert shape.structure == s and shape.subject_id == sid
+    reads.clear()
+    prepare_shapes(tiny_phantom, ids, ("TCM", "TCL", "FB"), PARAMS, tmp_path, n_jobs=1)
+    assert reads == []  # all cached: no label map is read
