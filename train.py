@@ -18,10 +18,12 @@ register_resolvers()  # ${kneefm_run_id:} of the run directories, before Hydra c
 
 @hydra.main(config_path="conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
+    from kneefm.parallel import parallel_backend
     from kneefm.runs.entry import run_reporting_user_errors
     from kneefm.runs.train import run
 
-    return run_reporting_user_errors(run, cfg)
+    with parallel_backend(cfg.parallel.backend, cfg.parallel.address, int(cfg.n_jobs)):  # loky | dask
+        return run_reporting_user_errors(run, cfg)
 
 
 if __name__ == "__main__":

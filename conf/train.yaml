@@ -19,6 +19,13 @@ seed: 0
 template: auto
 # number of parallel workers for shape preparation
 n_jobs: 2
+# where the per-subject work runs (kneefm/parallel.py; README "Running on a cluster"):
+# loky = n_jobs worker processes on this machine; dask = a dask.distributed cluster, the
+# scheduler at parallel.address (tcp://host:8786) or, when null, a LocalCluster of n_jobs workers.
+# n_jobs=1 is serial either way. The registration is the same, bit for bit, on both.
+parallel:
+  backend: loky
+  address: null
 # torch intra-op threads for FMNet training / inference (null: torch's default, one per core).
 # Set 1 when other jobs share the cores: oversubscribed OpenMP threads make a training step
 # ~10x slower (2.8 s instead of 0.23 s measured on 2 cores with one busy).

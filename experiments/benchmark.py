@@ -1,11 +1,21 @@
 """Per-stage timings at the default size (a benchmark, not a test).
 
-    python experiments/benchmark.py                 # everything
+    python experiments/benchmark.py                 # every section but run
     python experiments/benchmark.py --only geometry correspondence
+    python experiments/benchmark.py --only run --run-subjects 10 --n-jobs 2   # the stages of a run
 
 Each stage is timed as the best of ``--repeat`` runs (these machines are noisy; compare ratios
 within one run). Targets are the issues' (2 CPU cores, 4K-vertex shapes, spectra and
 descriptors cached); the paper's numbers are quoted where it gives them.
+
+``run`` times the stages as a run executes them: ``train.py method=<--run-method> structure=all``
+on a fresh phantom of ``--run-subjects`` subjects with ``--n-jobs`` workers and a cold cache, each
+stage's wall time from the run's own log lines and its peak memory from the run's process tree
+(:mod:`experiments.run_stages`, shared with ``experiments/scale.py``). Beside it, on the run's own
+shapes and template -> subject pairs, per structure and in this process: kneefm's ``icp`` matcher
+and a plain Open3D ICP (point-to-point, centroid start, maximum distance 10 mm then 3 mm, Open3D's
+default criteria, nearest vertices), with each one's nearest-vertex error against the phantom's
+ground truth.
 """
 
 from __future__ import annotations
@@ -20,7 +30,8 @@ from typing import Callable
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 ROWS: list[tuple[str, str, float, str]] = []
 
@@ -239,23 +250,116 @@ def bench_ssm(ctx: Context, repeat: int) -> None:
            timed(lambda: specificity(model, shapes, n_modes=[model.n_modes], n_samples=500), 1), "target <= 10 s")
 
 
+def plain_open3d_icp(template, subject) -> np.ndarray:
+    """The reference ICP: Open3D point-to-point from aligned centroids, max correspondence
+    distance 10 mm then 3 mm (Open3D's default criteria), then each template vertex's nearest
+    subject vertex: ``t2s`` (n_T,) int64."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    reg = o3d.pipelines.registration
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(template.verts))
+    dst = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(subject.verts))
+    T = np.eye(4)
+    T[:3, 3] = subject.verts.mean(axis=0) - template.verts.mean(axis=0)
+    for distance in (10.0, 3.0):
+        T = reg.registration_icp(src, dst, distance, T, reg.TransformationEstimationPointToPoint()).transformation
+    moved = template.verts @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3]
+    return cKDTree(subject.verts).query(moved)[1].astype(np.int64)
+
+
+def timed_maps(match: Callable, subjects: list, repeat: int) -> tuple[float, list]:
+    """Best of ``repeat`` of ``match(subject)`` over all ``subjects``, per subject, and the maps."""
+    maps: list = []
+
+    def once():
+        maps[:] = [match(sub) for sub in subjects]
+
+    return timed(once, repeat) / len(subjects), maps
+
+
+def bench_run(ctx: Context, repeat: int) -> None:
+    import json
+
+    from omegaconf import OmegaConf
+
+    from experiments.run_stages import newest_run_dir, run_train
+    from kneefm.correspondence import get_matcher
+    from kneefm.geometry.pipeline import prepare_shapes
+    from kneefm.runs.datasets import build_dataset, ground_truth_for
+    from kneefm.runs.train import shape_params_from
+
+    args = ctx.args
+    n, method = args.run_subjects, args.run_method
+    print(f"run: train.py method={method} structure=all, {n} subjects, n_jobs={args.n_jobs}, cold cache "
+          "(stages as the run logs them; issue 13)")
+    work = ctx.workdir / "run"
+    overrides = [f"method={method}", "structure=all", f"data.n_subjects={n}", f"n_jobs={args.n_jobs}",
+                 f"paths.data_dir={work / 'data'}", f"paths.log_dir={work / 'logs'}", *args.run_overrides]
+    rec = run_train(overrides, work / "train.log")
+    if rec.returncode != 0:
+        print(Path(rec.log_path).read_text()[-3000:])
+        raise SystemExit(f"the run failed (exit {rec.returncode}); its log: {rec.log_path}")
+    memory = f"peak RSS {rec.peak_rss_mb:.0f} MB" + (f", PSS {rec.peak_pss_mb:.0f} MB" if rec.peak_pss_mb else "")
+    record("run", f"whole run ({memory})", rec.wall_s)
+    for st in rec.stages:
+        what = f"{st.items} items, " if st.items else ""
+        peak = f"peak RSS {st.peak_rss_mb:.0f} MB" if st.peak_rss_mb is not None else ""
+        record("run", ("  " if st.parent else "") + st.name[:50], st.wall_s if st.wall_s is not None else float("nan"),
+               what + peak)
+    run_dir = newest_run_dir(work / "logs", f"{method}_all")
+    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")         # shape settings and cache of the run
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    template_id = str(np.load(run_dir / "registered.npz")["template_id"])
+    dataset = build_dataset(OmegaConf.load(run_dir / "run.yaml").data)
+    structures = tuple(cfg.structure.structures)
+    # the run's own shapes: every one a hit in the cache the run filled
+    shapes = prepare_shapes(dataset, list(dataset.ids), structures, shape_params_from(cfg), cfg.paths.cache_dir)
+    truth = ground_truth_for(dataset)
+    subjects = [i for i in dataset.ids if i != template_id]
+    icp = get_matcher("icp", **OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "method" / "icp.yaml").params))
+    print(f"ICP per pair on the run's {len(subjects)} template -> subject pairs, this process "
+          "(kneefm icp vs plain Open3D ICP; error: nearest vertex vs ground truth)")
+    for s in structures:
+        t = shapes[(template_id, s)]
+        pairs = [shapes[(sid, s)] for sid in subjects]
+
+        def err(maps):
+            return np.mean([np.linalg.norm(sub.verts[m] - truth.map_points(t.verts, template_id, sid), axis=1).mean()
+                            for sid, sub, m in zip(subjects, pairs, maps)])
+
+        t_kneefm, kneefm_maps = timed_maps(lambda sub: icp.match(t, sub).t2s, pairs, repeat)
+        t_o3d, o3d_maps = timed_maps(lambda sub: plain_open3d_icp(t, sub), pairs, repeat)
+        in_run = metrics.get("test", {}).get(s, {}).get("time_per_pair_s") if method == "icp" else None
+        record("run", f"kneefm icp per pair, {s} ({t.n_verts} verts)", t_kneefm,
+               f"error {err(kneefm_maps):.2f} mm" + (f"; in the run's workers {in_run:.3f} s" if in_run else ""))
+        record("run", f"plain Open3D ICP per pair, {s}", t_o3d, f"error {err(o3d_maps):.2f} mm")
+
+
 SECTIONS = {"geometry": bench_geometry, "descriptors": bench_descriptors, "correspondence": bench_correspondence,
-            "fmnet": bench_fmnet, "deep_fmap": bench_deep_fmap, "ssm": bench_ssm}
+            "fmnet": bench_fmnet, "deep_fmap": bench_deep_fmap, "ssm": bench_ssm, "run": bench_run}
+#: sections that run only when named (a whole train.py run)
+ON_REQUEST = ("run",)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", nargs="*", choices=list(SECTIONS), default=None)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1),
                         help="torch threads (use 1 when other jobs share the cores)")
-    args = parser.parse_args()
+    parser.add_argument("--run-subjects", type=int, default=10, help="run: phantom subjects")
+    parser.add_argument("--run-method", default="icp", help="run: train.py method")
+    parser.add_argument("--n-jobs", type=int, default=2, help="run: train.py n_jobs (workers)")
+    parser.add_argument("--run-overrides", nargs="*", default=[], help="run: more train.py overrides")
+    args = parser.parse_args(argv)
     import torch
 
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         ctx = Context(Path(tmp))
-        for name in args.only or SECTIONS:
+        ctx.args = args
+        for name in args.only or [s for s in SECTIONS if s not in ON_REQUEST]:
             SECTIONS[name](ctx, args.repeat)
     print("\n| section | stage | seconds | target |\n|---|---|---|---|")
     for section, name, seconds, target in ROWS:

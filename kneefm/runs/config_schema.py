@@ -255,6 +255,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "n_jobs": Workers(),
     "torch_threads": COUNT_OR_NULL,
     "reuse_registration": FLAG,
+    "parallel.backend": OneOf(_registry("kneefm.parallel", "BACKENDS")),   # parallel.address: checked on connecting
     "shape.target_faces": COUNT,
     "shape.smooth_sigma_mm": NON_NEGATIVE,
     "shape.k": COUNT,
