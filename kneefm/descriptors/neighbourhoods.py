@@ -50,18 +50,25 @@ def radius_neighbours(points: np.ndarray, radius: float) -> tuple[np.ndarray, np
     Shapes:
         points: (n, 3) -> indptr (n + 1,) int64, indices (m,) int64; the neighbours of point
         ``i`` are ``indices[indptr[i]:indptr[i + 1]]`` (in ascending index order).
+
+    The unordered pairs come from ``cKDTree.query_pairs``; both directions are ordered by one sort
+    of the key ``i * n + j``. Coincident points (``||p_j - p_i|| <= 1e-12 radius``) are looked for
+    with a second query at twice that radius, and only when it finds some are all distances computed.
     """
     n = points.shape[0]
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray").astype(np.int64)
-    if len(pairs):
+    tree = cKDTree(points)
+    pairs = tree.query_pairs(radius, output_type="ndarray").astype(np.int64, copy=False)
+    if len(pairs) and len(tree.query_pairs(2e-12 * radius, output_type="ndarray")):
         d = np.linalg.norm(points[pairs[:, 1]] - points[pairs[:, 0]], axis=1)
         pairs = pairs[d > 1e-12 * radius]
-    rows = np.concatenate([pairs[:, 0], pairs[:, 1]])
-    cols = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    order = np.lexsort((cols, rows))
-    rows, cols = rows[order], cols[order]
+    key_dtype = np.int32 if n * n <= np.iinfo(np.int32).max else np.int64
+    i, j = pairs[:, 0].astype(key_dtype), pairs[:, 1].astype(key_dtype)
+    key = np.concatenate([i * key_dtype(n) + j, j * key_dtype(n) + i])  # row * n + col
+    key.sort()
+    counts = np.bincount(pairs.ravel(), minlength=n)
     indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    np.cumsum(counts, out=indptr[1:])
+    cols = key.astype(np.int64) - np.repeat(np.arange(n, dtype=np.int64) * n, counts)
     return indptr, cols
 
 
