@@ -12,7 +12,8 @@ other subject of a small phantom, for every structure, with
   subsample, selection by the symmetric closest-point score),
 * ``v0-<x>``: ``v0`` with one difference ``x`` to ``plain`` removed (``v0-all``: all of them),
 * ``kneefm``: :func:`kneefm.correspondence.icp.rigid_icp` as it is now (``icp_pointmap`` defaults),
-  and ``kneefm<±x>``: it with one parameter changed,
+  and ``kneefm<±x>``: it with one parameter changed (``kneefm-rowfps``: the same, with the former
+  row-wise farthest-point sampling, the same samples: the before of its speed-up),
 
 on the phantom subjects as generated, on vertex-permuted copies (for the order dependence) and on
 *moved* copies: each subject (all its structures) rotated by 10-20° about a random axis through
@@ -20,12 +21,21 @@ the image centre, shifted by up to 10 mm and vertex-permuted; the true map moves
 Reported per structure and method: mean euclidean correspondence error (mm) over every template
 vertex of every pair, the number of *flipped* pairs (> 25 % of the template vertices > 10 mm from
 their true position), seconds per pair (ICP + nearest-vertex query, single-threaded, all methods
-timed in turn in one process), how far the registered template moves on the permuted / moved copy
+timed in turn in one process; before each call the farthest-point memo holds the template's
+samples and not the subject's, as in a ``method=icp`` run), how far the registered template moves on the permuted / moved copy
 (motion undone) against the original (mean mm; an invariant method gives 0), and in how many pairs
 the symmetric RMS closest-point distance exceeds the plain ICP's.
 
     nice -n 10 .venv/bin/python experiments/icp_ablation.py       # 16-subject phantom, ~16 min on 2 shared cores
     nice -n 10 .venv/bin/python experiments/icp_ablation.py --n-subjects 12 --methods plain v0 kneefm
+    nice -n 10 .venv/bin/python experiments/icp_ablation.py --pseudo-gt 8    # the pseudo-GT stage's ICPs
+
+``--pseudo-gt N``: instead of the ablation, the ICPs of FMNet's pseudo-ground-truth stage
+(:func:`kneefm.correspondence.pseudo_gt.icp_both_directions`, one per unordered pair of the first
+``N`` subjects, both nearest-vertex maps, the farthest-point memo kept across pairs as in a worker of
+that stage) per structure, against the plain ICP plus the same two nearest-vertex maps, and against
+kneefm as it was before (row-wise farthest-point sampling, ``n_start=None``); the three interleaved
+pair by pair, the maps checked identical between the two kneefm variants.
 
 The phantom is generated on first use under ``--data-root`` (default
 ``data/icp_ablation/phantom_n<N>_seed<S>``, no autoseg, ~30 s), shapes are cached in ``--cache``
@@ -36,6 +46,7 @@ variant and method) in ``--out`` (default ``experiments/outputs/icp_ablation/``)
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import dataclasses
 import os
@@ -54,6 +65,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from kneefm.correspondence import icp as kicp  # noqa: E402
+from kneefm.geometry import sampling  # noqa: E402
 
 STRUCTURES = ("FB", "TB", "FC", "TCM", "TCL")
 LABELS = {"FB": 1, "FC": 2, "TB": 3, "TCM": 4, "TCL": 5}
@@ -120,6 +132,46 @@ def v0_rigid_icp(source, target, target_normals=None, *, source_weights=None, ta
     return T_fine if score(T_fine) <= scores[best] else T
 
 
+class fps_implementation:
+    """Context: :mod:`kneefm.geometry.sampling` with another sampler and its own memo (both restored)."""
+
+    def __init__(self, fn, cache):
+        self.fn, self.cache = fn, cache
+
+    def __enter__(self):
+        self.saved = sampling._farthest_point_sample, sampling._FPS_CACHE
+        sampling._farthest_point_sample, sampling._FPS_CACHE = self.fn, self.cache
+
+    def __exit__(self, *exc):
+        sampling._farthest_point_sample, sampling._FPS_CACHE = self.saved
+
+
+def _row_wise_fps():
+    """The former row-wise farthest-point loop (kept as the oracle of tests/correspondence/test_icp.py)."""
+    from tests.correspondence.test_icp import _row_wise_farthest_point_sample
+
+    return _row_wise_farthest_point_sample
+
+
+_ROW_CACHE = collections.OrderedDict()      # the row-wise sampler's own memo (same indices, no shared hits)
+
+
+def _kneefm_rowfps(**kw):
+    def fn(t, s):
+        with fps_implementation(_row_wise_fps(), _ROW_CACHE):
+            return _kneefm(**kw)(t, s)
+    return fn
+
+
+def prime_samples(template) -> None:
+    """The farthest-point memo of a ``method=icp`` run: the template's samples drawn, no subject's."""
+    for fn, cache in ((sampling._farthest_point_sample, sampling._FPS_CACHE), (_row_wise_fps(), _ROW_CACHE)):
+        cache.clear()
+        with fps_implementation(fn, cache):
+            for n in (250, 500, 800):
+                sampling.farthest_point_indices(template.verts, n)
+
+
 def _v0(**kw):
     return lambda t, s: v0_rigid_icp(t.verts, s.verts, s.normals, source_weights=t.vertex_areas,
                                      target_weights=s.vertex_areas, **kw)
@@ -143,6 +195,10 @@ METHODS = {
     "v0-all": ("v0 with all five removed (= plain, but 30 fixed iterations, coarse on a subsample)",
                _v0(candidates="identity", max_rotation_deg=None, method="point_to_point", levels_mm=(10.0, 3.0))),
     "kneefm": ("kneefm rigid_icp now (icp_pointmap defaults)", _kneefm()),
+    "kneefm-rowfps": ("kneefm, the former row-wise farthest-point sampling (same samples; timing before)",
+                      _kneefm_rowfps()),
+    "kneefm-start500": ("kneefm, n_start=None (principal-axes starts on all 500 sample points, as before)",
+                        _kneefm(n_start=None)),
     "kneefm+rot": ("kneefm, rotation_search_deg=(30, 60, 90) (rotation-equivariant start 0)",
                    _kneefm(rotation_search_deg=(30.0, 60.0, 90.0), n_coarse=250)),
     "kneefm-pca": ("kneefm, candidates='identity' (the plain ICP + lowest-scoring level)", _kneefm(candidates="identity")),
@@ -231,6 +287,7 @@ def run(args) -> list[dict]:
                 tree = cKDTree(S.verts)
                 for name in args.methods:
                     fn = METHODS[name][1]
+                    prime_samples(tmpl)
                     t0 = time.perf_counter()
                     T = fn(tmpl, S)
                     t2s = tree.query(kicp._apply(T, tmpl.verts))[1]
@@ -249,6 +306,53 @@ def run(args) -> list[dict]:
                                      rotation_deg=kicp.rotation_angle_deg(T), drift_mm=drift))
         print(f"  {structure} done ({time.time() - t_start:.0f} s)", flush=True)
     return rows
+
+
+def pseudo_gt_timing(args) -> str:
+    """Seconds per pair of the pseudo-ground-truth ICPs (module docstring, ``--pseudo-gt``): markdown."""
+    from kneefm.correspondence.pseudo_gt import icp_both_directions
+
+    ids, _, shapes, _ = load_phantom(Path(args.data_root), args.n_subjects, args.seed, Path(args.cache))
+    subjects = ids[: args.pseudo_gt]
+    pairs = [(a, b) for i, a in enumerate(subjects) for b in subjects[i + 1:]]
+    sampling._FPS_CACHE.clear()
+    _ROW_CACHE.clear()
+
+    def plain(A, B):
+        T = plain_icp(A.verts, B.verts)
+        a2b = cKDTree(B.verts).query(kicp._apply(T, A.verts), workers=-1)[1]
+        b2a = cKDTree(A.verts).query(kicp._apply(np.linalg.inv(T), B.verts), workers=-1)[1]
+        return a2b, b2a
+
+    def before(A, B):
+        with fps_implementation(_row_wise_fps(), _ROW_CACHE):
+            return icp_both_directions(A, B, n_start=None)
+
+    fns = {"plain": plain, "kneefm": icp_both_directions, "before": before}
+    out = [f"## Pseudo-ground-truth ICPs: {len(pairs)} unordered pairs of {len(subjects)} phantom subjects per "
+           "structure (one ICP and both nearest-vertex maps each; interleaved; single-threaded)\n",
+           "| structure | plain s/pair | kneefm s/pair | kneefm / plain | kneefm before s/pair | before / plain | "
+           "maps identical |", "|---|---|---|---|---|---|---|"]
+    for structure in args.structures:
+        seconds = {name: [] for name in fns}
+        identical = True
+        for n, (a, b) in enumerate(pairs):
+            A, B = shapes[(a, structure)], shapes[(b, structure)]
+            names = list(fns)[n % 3:] + list(fns)[:n % 3]        # rotate the order: no method always first
+            maps = {}
+            for name in names:
+                t0 = time.perf_counter()
+                maps[name] = fns[name](A, B)
+                seconds[name].append(time.perf_counter() - t0)
+            identical &= all(np.array_equal(x, y) for x, y in zip(maps["kneefm"], maps["before"]))
+        med = {name: float(np.median(v)) for name, v in seconds.items()}
+        out.append(f"| {structure} | {med['plain']:.3f} | {med['kneefm']:.3f} | {med['kneefm'] / med['plain']:.2f}× | "
+                   f"{med['before']:.3f} | {med['before'] / med['plain']:.2f}× | {identical} |")
+        print(out[-1], flush=True)
+    out.append("\nMedian seconds per pair; the farthest-point memo kept across the pairs (as in one worker of the "
+               "stage), each sampler with its own memo. before: kneefm before issue 13 (row-wise farthest-point "
+               "sampling, principal-axes starts on all 500 sample points: n_start=None).")
+    return "\n".join(out) + "\n"
 
 
 def _losses(rows: list[dict], method: str, variant: str) -> str:
@@ -312,8 +416,16 @@ def main(argv=None):
     p.add_argument("--rotation-deg", type=float, default=20.0)
     p.add_argument("--translation-mm", type=float, default=10.0)
     p.add_argument("--out", default=str(ROOT / "experiments" / "outputs" / "icp_ablation"))
+    p.add_argument("--pseudo-gt", type=int, default=0, metavar="N",
+                   help="time the pseudo-ground-truth ICPs of the first N subjects instead (module docstring)")
     args = p.parse_args(argv)
     args.data_root = args.data_root or str(ROOT / "data" / "icp_ablation" / f"phantom_n{args.n_subjects}_seed{args.seed}")
+    if args.pseudo_gt:
+        md = pseudo_gt_timing(args)
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        (Path(args.out) / "pseudo_gt_timing.md").write_text(md)
+        print(md)
+        return
     rows = run(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,9 @@ coupling_samples: 1000
 lr: 1.0e-3
 augment_rotation_deg: 10.0
 n_train_subjects: 30
+# soft error only: ordered pseudo-ground-truth pairs, at most (seeded, balanced; both directions
+# of each ICP; null = all n (n - 1)); the steps then draw from these
+max_train_pairs: 300
 n_val_pairs: 3
 n_samples: 1000         # soft error: source vertices per step
 n_anchors: 1000         # soft error: target anchors (geodesics precomputed)

@@ -11,6 +11,9 @@ optimizer:
 scheduler: null
 supervision: icp         # icp (pseudo-ground-truth, the paper) | gt (phantom's true maps)
 n_train_subjects: 50
+# ordered training pairs, at most (seeded, balanced; both directions of each ICP; null = all
+# n (n - 1)): 300 = what trainer.max_steps (300) x batch_size (1) draws; raise it with either
+max_train_pairs: 300
 n_val_pairs: 5
 n_samples: 1000          # ground-truth-matched vertices per shape and iteration
 n_anchors: 1000          # target vertices of the soft correspondence (geodesics precomputed)

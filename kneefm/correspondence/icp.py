@@ -60,11 +60,23 @@ never won; relative levels (0.3 / 0.09 × radius) gave 2.66 / 2.99 mm but lost t
 by the symmetric score in 22 of 150 pairs.
 
 Cost: the plain ICP plus the two farthest-point samples, the scores and one or two screened
-principal-axes starts: 0.150 s per pair against 0.123 s for the plain ICP timed beside it
-(1.22×, single-threaded, 4K-vertex shapes, 2 shared cores). A rigid motion of the target still
-moves the result by ~0.9 mm on the phantom (0.84 mm for the plain ICP): the identity start *is*
-the orientation prior, and 30 point-to-point steps have not settled on sliding shapes; with more
-steps (``max_iter``) and a single basin the result moves with the target (tests).
+principal-axes starts: formerly 0.150 s per pair against 0.123 s for the plain ICP timed beside it
+(1.22×, single-threaded, 4K-vertex shapes, 2 shared cores). Two cuts, neither changing a result
+on the phantom: the samples are drawn ~8× faster (:mod:`kneefm.geometry.sampling`, the same
+indices), and a principal-axes start runs its coarse level on the first ``n_start=250`` points
+of the 500-point sample (a farthest-point prefix, so no second sample; the scores keep all 500):
+the start only has to find a basin, and it wins only by half the RMS. Measured on 28 phantom FC
+pairs, interleaved: 1.20× the plain ICP with 500, 1.08× with 250, the same 28 transforms bit for
+bit. Per structure, as in the pseudo-ground-truth stage (``experiments/icp_ablation.py --pseudo-gt
+8``: 28 pairs each, ICP + both nearest-vertex maps, median s/pair on loaded cores), kneefm / plain
+before -> now: FB 1.22 -> 1.17×, TB 1.36 -> 1.14×, FC 1.16 -> 1.15×, TCM 1.38 -> 1.14×, TCL 1.77
+-> 1.51× (the smallest plates: the fixed 500-point scores weigh most), all maps identical. What is left
+over the plain ICP is that one start (~4 %), the scores and the KD-trees: start 0 *is* the plain
+ICP, so kneefm cannot be cheaper than it without giving up "never worse".
+
+A rigid motion of the target still moves the result by ~0.9 mm on the phantom (0.84 mm for the
+plain ICP): the identity start *is* the orientation prior, and 30 point-to-point steps have not
+settled on sliding shapes; with more steps (``max_iter``) and a single basin the result moves with the target (tests).
 
 Rotating the scan. Translations of the subject and any relabelling of its vertices leave the
 result exactly where it was (centroids aligned; samples and scores keyed on geometry). A rotation
@@ -197,6 +209,7 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
               method: str = "point_to_point", candidates: str = "all",
               distances_mm: tuple[float, ...] = (10.0, 3.0), distance_fractions: tuple[float, ...] | None = None,
               max_iter: int = 30, coarse_iter: int = 30, n_coarse: int = 500, n_fine: int | None = None,
+              n_start: int | None = 250,
               seed: int = 0, max_rotation_deg: float | None = 60.0, margin: float = 0.5,
               tolerance: float = 1e-6, rotation_search_deg: tuple[float, ...] = ()) -> RigidICPResult:
     """Rigid ICP of ``source`` onto ``target`` that never loses to the plain ICP (module docstring).
@@ -206,8 +219,9 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
     (or ``distance_fractions`` × the target's RMS radius, when given), ``max_iter`` Open3D steps
     each, on all source points (or a farthest-point sample of ``n_fine``); of its levels the one
     with the lowest symmetric score is kept. The principal-axes starts (``"all"``, ``"pca"``) run
-    the coarse levels on a farthest-point sample of ``n_coarse`` source points (``coarse_iter``
-    steps), and the point-to-plane refinement (``method="point_to_plane"``) is tried last; either
+    the coarse levels on the first ``n_start`` (250; ``None``: all ``n_coarse``) points of the
+    source's farthest-point sample of ``n_coarse`` (``coarse_iter`` steps), and the point-to-plane
+    refinement (``method="point_to_plane"``) is tried last; either
     replaces start 0 only where its symmetric RMS closest-point distance is lower by more than
     ``margin`` (0.5: at most half of it). ``seed`` is accepted for compatibility; nothing is random.
     ``tolerance``: Open3D's relative fitness / RMSE stop of the fine levels (its default 1e-6).
@@ -244,7 +258,9 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
     s_idx = farthest_point_indices(src, n_coarse)
     d_idx = farthest_point_indices(dst, n_coarse)
     f_idx = farthest_point_indices(src, n_fine) if n_fine is not None else np.arange(len(src))
-    src_coarse, src_fine = _cloud(src[s_idx]), _cloud(src[f_idx])
+    # a farthest-point sample is greedy: its first n_start points are the sample of n_start
+    src_coarse = _cloud(src[s_idx[:n_start] if n_start is not None and n_start < n_coarse else s_idx])
+    src_fine = _cloud(src[f_idx])
     dst_cloud = _cloud(dst, target_normals if method == "point_to_plane" else None)
     p2p = reg.TransformationEstimationPointToPoint(False)
     criteria = reg.ICPConvergenceCriteria(tolerance, tolerance, int(max_iter))

@@ -342,6 +342,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "model.n_val_pairs": NON_NEGATIVE_COUNT,
     "model.n_samples": COUNT,
     "model.n_anchors": COUNT,
+    "model.max_train_pairs": Number(low=2, integer=True, nullable=True),   # one pair both ways, or null: all
     "model.use_best": FLAG,
     # conf/trainer (steps of the learned methods; -1: Lightning's "no limit")
     "trainer.max_steps": Number(low=-1, integer=True),

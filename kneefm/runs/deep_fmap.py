@@ -9,7 +9,9 @@ network inputs and DiffusionNet operators prepared once, and pairs drawn at rand
   soft point map of the features; needs no correspondences, so no ICP pairs are computed;
 - ``soft_error``: the paper's soft error against ICP pseudo-ground-truth (one ICP per
   unordered pair, :mod:`kneefm.correspondence.pseudo_gt`), geodesics divided by the template's
-  RMS radius (dimensionless, so that ``both`` adds terms of similar size);
+  RMS radius (dimensionless, so that ``both`` adds terms of similar size); at most
+  ``model.max_train_pairs`` ordered pairs (seeded, balanced:
+  :func:`~kneefm.correspondence.pseudo_gt.training_pairs`), and the steps draw from those;
 - ``both``: their sum, the soft error weighted by ``model.soft_error_weight``.
 
 Partial overlap (``model.partial_area_ratio``, off by default): pairs whose smaller surface has
@@ -36,7 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Dataset
 
 from kneefm.correspondence.matchers import ProcrustesMatcher
-from kneefm.correspondence.pseudo_gt import icp_pseudo_ground_truth
+from kneefm.correspondence.pseudo_gt import icp_pseudo_ground_truth, training_pairs
 from kneefm.errors import KneeFMError
 from kneefm.models.deep_fmap import (DEFAULT_PRIOR, INPUT_WIDTHS, DeepFMapMatcher, DeepFMapNet, DeepShape,
                                      TemplateFrame, check_inputs, diffusion_operators_of, feature_pointmap,
@@ -76,10 +78,14 @@ def rotate_inputs(inputs: torch.Tensor, names, R: np.ndarray) -> torch.Tensor:
 
 
 class _Pairs(Dataset):
-    """Step ``i`` -> a pair of training-shape indices, reproducible from the seed."""
+    """Step ``i`` -> a pair of training-shape indices, reproducible from the seed: any two different
+    shapes, or a row of ``pairs`` ((p, 2), the capped pseudo-ground-truth pairs) when given."""
 
-    def __init__(self, n_shapes: int, n_steps: int, seed: int):
+    def __init__(self, n_shapes: int, n_steps: int, seed: int, pairs=None):
         rng = np.random.default_rng(seed)
+        if pairs is not None:
+            self.pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)[rng.integers(len(pairs), size=n_steps)]
+            return
         first = rng.integers(n_shapes, size=n_steps)
         second = (first + rng.integers(1, n_shapes, size=n_steps)) % n_shapes   # never the same shape
         self.pairs = np.stack([first, second], 1)
@@ -186,17 +192,19 @@ def prepare_deep_shapes(template, shapes: list, frame: TemplateFrame, inputs, pa
 
 
 def _soft_error_data(cfg: DictConfig, shapes: list, frame: TemplateFrame) -> dict:
-    """Pseudo-ground-truth maps between all ordered pairs and anchor geodesics (both cached, the
-    geodesics shared with FMNet's), for ``soft_error``."""
+    """Pseudo-ground-truth maps between the training pairs (at most ``model.max_train_pairs``) and
+    anchor geodesics (both cached, the geodesics shared with FMNet's), for ``soft_error``;
+    ``pairs``: the capped pairs the steps draw from (``None``: every ordered pair, as before)."""
     mcfg = cfg.model
     n = len(shapes)
-    pairs = [(a, b) for a in range(n) for b in range(n) if a != b]
+    pairs = training_pairs(n, mcfg.get("max_train_pairs"), int(cfg.seed))
     maps = icp_pseudo_ground_truth(shapes, pairs, Path(cfg.paths.cache_dir), n_jobs=int(cfg.n_jobs))
     cache = Path(cfg.paths.cache_dir) / "fmnet"
     tasks = ((s, int(mcfg.n_anchors), int(cfg.seed), cache) for s in shapes)
     prepared = parallel_map(anchor_geodesics, tasks, int(cfg.n_jobs))
     anchors, geodesics = (list(x) for x in zip(*prepared))
-    return {"maps": maps, "anchors": anchors, "geodesics": geodesics, "scale": frame.scale,
+    return {"maps": maps, "pairs": pairs if len(pairs) < n * (n - 1) else None,
+            "anchors": anchors, "geodesics": geodesics, "scale": frame.scale,
             "n_samples": int(mcfg.n_samples), "weight": float(mcfg.soft_error_weight)}
 
 
@@ -300,7 +308,9 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
                                           limit_val_batches=len(val_ids) if val_ids else 0,
                                           num_sanity_val_steps=0)
         n_steps = int(cfg.trainer.max_steps) if int(cfg.trainer.max_steps) > 0 else 1000
-        train_loader = DataLoader(_Pairs(len(train_shapes), n_steps, int(cfg.seed)), batch_size=None, shuffle=False)
+        train_loader = DataLoader(_Pairs(len(train_shapes), n_steps, int(cfg.seed),
+                                         None if soft is None else soft["pairs"]),
+                                  batch_size=None, shuffle=False)
         val_loader = DataLoader(list(range(len(val_ids))), batch_size=None) if val_ids else None
         log.info("training deep_fmap for %s on %d shapes (%s loss, inputs %s)", structure, len(train_shapes),
                  mcfg.loss, ",".join(inputs))

@@ -1,7 +1,9 @@
 """Train FMNet on ICP pseudo-ground-truth (or the phantom's true maps) and return its matcher.
 
 Paper, Section 3: ``n_train_subjects`` (50) training subjects, ICP maps between every ordered
-pair (one ICP per unordered pair gives both directions, each a separate training example), ~1K
+pair (one ICP per unordered pair gives both directions, each a separate training example); here
+at most ``model.max_train_pairs`` ordered pairs (default 300, what 300 steps of batch 1 draw),
+chosen by a seeded balanced rule (:func:`kneefm.correspondence.pseudo_gt.training_pairs`), ~1K
 ground-truth-matched vertices per shape and iteration (``model.train_vertices``: the extractor
 sees only those, as in the paper, or every vertex), lr 1e-3, 200-300 iterations. Validation
 pairs use every vertex and map the template to held-out (test-split) subjects; where the
@@ -23,7 +25,7 @@ import pytorch_lightning as pl
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader
 
-from kneefm.correspondence.pseudo_gt import icp_pseudo_ground_truth, true_maps
+from kneefm.correspondence.pseudo_gt import icp_pseudo_ground_truth, training_pairs, true_maps
 from kneefm.errors import KneeFMError
 from kneefm.models.matcher import FMNetMatcher
 from kneefm.models.pairs import PairDataset, PairSampler, collate_pairs, prepare_training_shapes
@@ -34,7 +36,7 @@ log = logging.getLogger(__name__)
 
 
 class PairDataModule(pl.LightningDataModule):
-    """Training pairs (all ordered pairs of the training subjects) and validation pairs."""
+    """Training pairs (:func:`~kneefm.correspondence.pseudo_gt.training_pairs`) and validation pairs."""
 
     def __init__(self, train: PairDataset, val: PairDataset | None, batch_size: int = 1, seed: int = 0):
         super().__init__()
@@ -100,7 +102,7 @@ def build_pair_data(cfg: DictConfig, shape_data, structure: str) -> tuple[PairDa
                                        int(mcfg.n_anchors), int(cfg.seed), cache / "fmnet", int(cfg.n_jobs),
                                        label=f"anchor geodesics {structure}")
     shapes = [p.shape for p in prepared]
-    train_pairs = [(a, b) for a in range(n_train) for b in range(n_train) if a != b]
+    train_pairs = training_pairs(n_train, mcfg.get("max_train_pairs"), int(cfg.seed))
     t = chosen.index(shape_data.template_id)
     val_pairs = [(t, n_train + v) for v in range(len(val_ids))]
     gt = ground_truth_for(ds)

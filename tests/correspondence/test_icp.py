@@ -203,3 +203,77 @@ def test_farthest_point_sample_is_keyed_on_geometry_even_with_exact_ties():
     assert np.array_equal(perm[a], b)                      # the same points, in the same order
     d = np.min(np.linalg.norm(P[a][:, None] - P[a][None], axis=-1) + 1e9 * np.eye(100), axis=1)
     assert d.min() > 0.75                                  # and spread out (spacing 0.7: no two adjacent)
+
+
+# ---------------------------------------------------------------------------- farthest-point sampling speed-up
+def _row_wise_farthest_point_sample(P, n):
+    """The former row-wise loop (``(m, 3)`` einsum per sample), the oracle of the column-layout one."""
+    from kneefm.geometry.sampling import _TIE_DIRECTION
+
+    X = P - P.mean(0)
+    rank = np.argsort(np.argsort(X @ _TIE_DIRECTION, kind="stable"), kind="stable")
+    tie_break = 1.0 + 1e-9 * (1.0 - rank / len(X))
+    picked = np.empty(n, dtype=np.int64)
+    picked[0] = int(np.argmax(np.einsum("ij,ij->i", X, X) * tie_break))
+    nearest = np.full(len(X), np.inf)
+    for k in range(1, n):
+        diff = X - X[picked[k - 1]]
+        np.minimum(nearest, np.einsum("ij,ij->i", diff, diff), out=nearest)
+        picked[k] = int(np.argmax(nearest * tie_break))
+    return picked
+
+
+def _clouds():
+    from tests.helpers.meshes import bumpy_surface
+
+    rng = np.random.default_rng(5)
+    g = np.arange(10, dtype=float)
+    lattice = np.stack(np.meshgrid(g, g, g[:5], indexing="ij"), -1).reshape(-1, 3) * 0.7
+    yield "surface", bumpy_surface(resolution=60, seed=4)[0] * 3.0
+    yield "lattice", lattice + np.array([12.5, -3.0, 40.0])           # exact ties everywhere
+    yield "gaussian", rng.normal(size=(2000, 3)) * np.array([30.0, 5.0, 1.0]) + 100.0
+    yield "cut", _pair("cut")[1]
+
+
+@pytest.mark.parametrize("name,P", list(_clouds()), ids=[c[0] for c in _clouds()])
+def test_farthest_point_sample_equals_the_former_row_wise_loop(name, P):
+    """Bit for bit the same indices as before the column-layout rewrite (ties included)."""
+    from kneefm.geometry.sampling import _farthest_point_sample
+
+    n = min(300, len(P) - 1)
+    assert np.array_equal(_farthest_point_sample(P, n), _row_wise_farthest_point_sample(P, n))
+
+
+def test_farthest_point_sample_is_the_greedy_max_min_sample():
+    """Brute force: each pick is (one of) the points farthest from the ones taken before it, the first
+    the point farthest from the centroid; distances from scipy's cdist, independent of the code."""
+    from scipy.spatial.distance import cdist
+
+    from kneefm.geometry.sampling import farthest_point_indices
+
+    P = np.random.default_rng(2).normal(size=(1500, 3)) * np.array([20.0, 8.0, 3.0])
+    idx = farthest_point_indices(P, 120)
+    r = np.linalg.norm(P - P.mean(0), axis=1)
+    assert r[idx[0]] >= r.max() * (1 - 1e-8)
+    D = cdist(P, P[idx])
+    for k in range(1, len(idx)):
+        gap = D[:, :k].min(axis=1)
+        assert gap[idx[k]] >= gap.max() * (1 - 1e-8)
+
+
+@pytest.mark.parametrize("kind", ["deformed", "plate", "cut"])
+def test_icp_speed_ups_keep_the_former_result(kind, monkeypatch):
+    """The former path (row-wise farthest-point loop, principal-axes starts on all 500 sample points:
+    ``n_start=None``) and the present one give the same transform bit for bit where start 0 wins,
+    as on every phantom pair; the principal-axes start still finds its basin from 250 points."""
+    import kneefm.geometry.sampling as sampling
+
+    src, dst = _pair(kind)
+    new = rigid_icp(src, dst)
+    monkeypatch.setattr(sampling, "_farthest_point_sample", _row_wise_farthest_point_sample)
+    monkeypatch.setattr(sampling, "_FPS_CACHE", type(sampling._FPS_CACHE)())
+    old = rigid_icp(src, dst, n_start=None)
+    assert new.candidate == old.candidate == 0
+    assert np.array_equal(new.transform, old.transform) and new.score == old.score
+    started = [k for k, s in enumerate(old.candidate_scores) if k and np.isfinite(s)]
+    assert started and all(np.isfinite(new.candidate_scores[k]) for k in started)

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from tests.helpers.meshes import make, permuted_copy, rotation
 
@@ -41,3 +42,55 @@ def test_true_maps_snap_the_ground_truth_to_the_nearest_target_vertex(bumpy):
     maps = true_maps([T, S], ["a", "b"], [(0, 1), (1, 0)], RigidTruth())
     assert np.array_equal(maps[(0, 1)], np.arange(T.n_verts))
     assert np.array_equal(maps[(1, 0)], np.arange(S.n_verts))
+
+
+# ---------------------------------------------------------------------------- capped training pairs
+def _unordered_counts(pairs, n):
+    return np.bincount([i for i, j in pairs if i < j] + [j for i, j in pairs if i < j], minlength=n)
+
+
+def test_training_pairs_uncapped_are_every_ordered_pair_in_the_former_order():
+    from kneefm.correspondence.pseudo_gt import training_pairs
+
+    every = [(a, b) for a in range(6) for b in range(6) if a != b]
+    assert training_pairs(6, None) == every
+    assert training_pairs(6, 30) == every and training_pairs(6, 10 ** 6, seed=3) == every
+
+
+@pytest.mark.parametrize("n,cap", [(42, 300), (42, 301), (42, 1720), (507, 300), (507, 5000), (9, 40)])
+def test_training_pairs_capped_are_balanced_both_ways_and_seeded(n, cap):
+    """At most ``cap`` distinct ordered pairs, each with its reverse (one ICP), no self-pairs, every
+    subject in the same number of unordered pairs up to 1, the same list for the same seed only."""
+    from kneefm.correspondence.pseudo_gt import training_pairs
+
+    pairs = training_pairs(n, cap, seed=0)
+    assert len(pairs) == 2 * (cap // 2) and len(set(pairs)) == len(pairs)
+    assert all(i != j and 0 <= i < n and 0 <= j < n for i, j in pairs)
+    assert set(pairs) == {(j, i) for i, j in pairs}
+    counts = _unordered_counts(pairs, n)
+    assert counts.sum() == cap // 2 * 2 and counts.max() - counts.min() <= 1
+    assert training_pairs(n, cap, seed=0) == pairs
+    assert training_pairs(n, cap, seed=1) != pairs
+
+
+def test_training_pairs_stay_near_balanced_for_every_cap_of_small_cohorts():
+    """Every cap of 2-12 subjects: pair counts at most 2 apart (the greedy rule's corners), and at
+    most 1 apart in the large majority of caps."""
+    from kneefm.correspondence.pseudo_gt import training_pairs
+
+    spreads = []
+    for n in range(2, 13):
+        for cap in range(2, n * (n - 1), 2):
+            counts = _unordered_counts(training_pairs(n, cap, seed=0), n)
+            spreads.append(counts.max() - counts.min())
+    assert max(spreads) <= 2 and np.mean(np.array(spreads) <= 1) > 0.85
+
+
+def test_training_pairs_bad_input():
+    from kneefm.correspondence.pseudo_gt import training_pairs
+    from kneefm.errors import KneeFMError
+
+    with pytest.raises(KneeFMError, match="at least 2 subjects"):
+        training_pairs(1, None)
+    with pytest.raises(KneeFMError, match="max_train_pairs"):
+        training_pairs(10, 1)
