@@ -55,9 +55,12 @@ def standardise_descriptors(F: np.ndarray, mass: np.ndarray) -> np.ndarray:
     """
     w = mass / mass.sum()
     Fc = F - w @ F
-    rms = np.sqrt(w @ Fc ** 2)
-    constant = rms <= 1e-12 * np.maximum(np.max(np.abs(F), axis=0), 1e-300)
-    return np.where(constant[None, :], 0.0, Fc / np.where(constant, 1.0, rms)[None, :])
+    rms = np.sqrt(w @ (Fc * Fc))
+    peak = np.maximum(F.max(axis=0), -F.min(axis=0))                    # max |F| per channel
+    constant = rms <= 1e-12 * np.maximum(peak, 1e-300)
+    Fc /= np.where(constant, 1.0, rms)[None, :]                         # in place: (n, q) passes only
+    Fc[:, constant] = 0.0
+    return Fc
 
 
 def descriptor_coefficients(shape: Shape, F: np.ndarray, k: int, standardise: bool = False) -> np.ndarray:

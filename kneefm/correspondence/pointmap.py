@@ -37,14 +37,18 @@ from kneefm.errors import KneeFMError
 from kneefm.geometry.shape import Shape
 
 
-def nearest_neighbours(points: np.ndarray, queries: np.ndarray, block: int = 2048) -> np.ndarray:
+def nearest_neighbours(points: np.ndarray, queries: np.ndarray, block: int = 256) -> np.ndarray:
     """Index of the nearest row of ``points`` for each row of ``queries`` (exact).
 
     Low dimensions (d <= 6) use a cKDTree. Spectral embeddings (d ~ 35) defeat k-d trees (a query far
     from every point, as with a poor initial map, visits most of the tree), so there the squared
     distances ``||q||² − 2 q·p + ||p||²`` are evaluated in float32 blocks by matrix products
-    (``argmin_j ||p_j||² − 2 q·p_j``; constant cost, ~20 ms for 4K × 4K × 35 on 2 cores). Rows are
-    centred on the points' mean first to limit cancellation.
+    (``argmin_j ||p_j||² − 2 q·p_j``; constant cost, ~35 ms CPU for 4K × 4K × 41 on one core). Rows
+    are centred on the points' mean first to limit cancellation. ``block`` query rows at a time: a
+    (256, 4K) float32 block (4 MB) stays in cache for the subtraction and the argmin, ~30 % less
+    CPU than 2048-row blocks. The block size can change a float32 product by an ulp (BLAS kernels):
+    on 40 phantom pairs 1 of 160K final matches changed, a tie at relative gap 4e-7 in float64,
+    where the new choice is the float64 nearest one.
 
     Shapes:
         points: (n, d), queries: (m, d) -> (m,) int64.
@@ -61,8 +65,11 @@ def nearest_neighbours(points: np.ndarray, queries: np.ndarray, block: int = 204
     Q = (queries - centre).astype(np.float32)
     half_sq = 0.5 * np.einsum("ij,ij->i", P, P)
     out = np.empty(len(Q), dtype=np.int64)
+    PT = np.ascontiguousarray(P.T)
     for s in range(0, len(Q), block):
-        out[s:s + block] = np.argmin(half_sq[None, :] - Q[s:s + block] @ P.T, axis=1)
+        G = Q[s:s + block] @ PT                              # (b, n) float32
+        np.subtract(half_sq, G, out=G)                       # ||p||²/2 − q·p, in place
+        out[s:s + block] = G.argmin(axis=1)
     return out
 
 
@@ -72,13 +79,23 @@ def spectral_embeddings(C: np.ndarray, shape_src: Shape, shape_dst: Shape) -> tu
     Shapes:
         C: (k_dst, k_src) src->dst -> (n_src, k_src), (n_dst, k_src).
     """
+    C = check_fmap(C, shape_src, shape_dst)
+    k_dst, k_src = C.shape
+    return shape_src.evecs[:, :k_src], shape_dst.evecs[:, :k_dst] @ C
+
+
+def check_fmap(C: np.ndarray, shape_src: Shape, shape_dst: Shape) -> np.ndarray:
+    """``C`` as float64 after checking that it is 2-D and that both spectra carry its size.
+
+    Shapes:
+        C: (k_dst, k_src) -> (k_dst, k_src).
+    """
     C = np.asarray(C, dtype=np.float64)
     if C.ndim != 2:
         raise KneeFMError(f"functional map must be 2-D (k_dst, k_src), got shape {C.shape}")
-    k_dst, k_src = C.shape
-    check_spectrum(shape_src, k_src, role="source")
-    check_spectrum(shape_dst, k_dst, role="destination")
-    return shape_src.evecs[:, :k_src], shape_dst.evecs[:, :k_dst] @ C
+    check_spectrum(shape_src, C.shape[1], role="source")
+    check_spectrum(shape_dst, C.shape[0], role="destination")
+    return C
 
 
 def _check_extra(extra: np.ndarray | None, n: int, name: str) -> np.ndarray | None:
@@ -106,22 +123,33 @@ def pointmap_from_fmap(C: np.ndarray, shape_src: Shape, shape_dst: Shape,
         C: (k_dst, k_src); extra_src: (n_src, p), extra_dst: (n_dst, p) -> t2s: (n_src,) int64
         indices into the destination vertices (or (len(src_vertices),) for a subset).
     """
-    emb_src, emb_dst = spectral_embeddings(C, shape_src, shape_dst)
+    C = check_fmap(C, shape_src, shape_dst)
     if (extra_src is None) != (extra_dst is None):
         raise KneeFMError("extra_src and extra_dst must be given together")
     extra_src = _check_extra(extra_src, shape_src.n_verts, "extra_src")
     extra_dst = _check_extra(extra_dst, shape_dst.n_verts, "extra_dst")
-    if extra_src is not None:
-        if extra_src.shape[1] != extra_dst.shape[1]:
-            raise KneeFMError(f"extra_src has {extra_src.shape[1]} channels but extra_dst {extra_dst.shape[1]}")
-        emb_src = np.concatenate([emb_src, extra_src], axis=1)
-        emb_dst = np.concatenate([emb_dst, extra_dst], axis=1)
-    if src_vertices is not None:
-        emb_src = emb_src[src_vertices]
-    if dst_vertices is None:
-        return nearest_neighbours(emb_dst, emb_src)
-    dst_vertices = np.asarray(dst_vertices, dtype=np.int64)
-    return dst_vertices[nearest_neighbours(emb_dst[dst_vertices], emb_src)]
+    if extra_src is not None and extra_src.shape[1] != extra_dst.shape[1]:
+        raise KneeFMError(f"extra_src has {extra_src.shape[1]} channels but extra_dst {extra_dst.shape[1]}")
+    src = slice(None) if src_vertices is None else np.asarray(src_vertices, dtype=np.int64)
+    dst = slice(None) if dst_vertices is None else np.asarray(dst_vertices, dtype=np.int64)
+    queries = subset_embedding(shape_src.evecs, extra_src, src, C.shape[1])
+    idx = nearest_neighbours(subset_embedding(shape_dst.evecs, extra_dst, dst, C.shape[0], C), queries)
+    return idx if dst_vertices is None else dst[idx]
+
+
+def subset_embedding(evecs: np.ndarray, extra: np.ndarray | None, rows, k: int,
+                     C: np.ndarray | None = None) -> np.ndarray:
+    """Rows ``rows`` of the point-map embedding ``[Phi[:, :k] (C), extra]``, restricted *before* the
+    product (the rows of ``Phi C`` are those of ``Phi[rows] C``; only the selected rows are formed).
+
+    Shapes:
+        evecs: (n, >= k), extra: (n, p) or None, rows: index array or slice, C: (k, k') or None
+        -> (len(rows), k' + p) (k' = k without ``C``).
+    """
+    emb = evecs[rows, :k]
+    if C is not None:
+        emb = emb @ C
+    return emb if extra is None else np.concatenate([emb, extra[rows]], axis=1)
 
 
 def _sizes(k) -> tuple[int, int]:
@@ -145,12 +173,22 @@ def fmap_from_pointmap(t2s: np.ndarray, shape_src: Shape, shape_dst: Shape, k: i
     k_src, k_dst = _sizes(k)
     check_spectrum(shape_src, k_src, role="source")
     check_spectrum(shape_dst, k_dst, role="destination")
+    n = shape_src.n_verts if src_vertices is None else len(src_vertices)
+    t2s = check_pointmap(t2s, n, shape_dst.n_verts)
+    return shape_dst.evecs[t2s, :k_dst].T @ weighted_source_basis(shape_src, k_src, src_vertices, src_weights)
+
+
+def weighted_source_basis(shape_src: Shape, k_src: int, src_vertices: np.ndarray | None = None,
+                          src_weights: np.ndarray | None = None) -> np.ndarray:
+    """The quadrature side of :func:`fmap_from_pointmap`, ``M_src Phi_src[:, :k_src]`` (rows ``m_i φ(i)``),
+    on all vertices or on ``src_vertices`` with the weights described there. Columns do not mix, so
+    the first ``k`` columns of the result for ``k_src`` are the result for ``k``.
+
+    Shapes:
+        -> (n_src, k_src) or (len(src_vertices), k_src).
+    """
     if src_vertices is None:
-        t2s = check_pointmap(t2s, shape_src.n_verts, shape_dst.n_verts)
-        weighted_src = shape_src.vertex_areas[:, None] * shape_src.evecs[:, :k_src]   # (n_src, k_src)
-    else:
-        src_vertices = np.asarray(src_vertices, dtype=np.int64)
-        t2s = check_pointmap(t2s, len(src_vertices), shape_dst.n_verts)
-        m = shape_src.vertex_areas[src_vertices] if src_weights is None else np.asarray(src_weights, float)
-        weighted_src = (m * (shape_src.area / m.sum()))[:, None] * shape_src.evecs[src_vertices, :k_src]
-    return shape_dst.evecs[t2s, :k_dst].T @ weighted_src
+        return shape_src.vertex_areas[:, None] * shape_src.evecs[:, :k_src]
+    src_vertices = np.asarray(src_vertices, dtype=np.int64)
+    m = shape_src.vertex_areas[src_vertices] if src_weights is None else np.asarray(src_weights, float)
+    return (m * (shape_src.area / m.sum()))[:, None] * shape_src.evecs[src_vertices, :k_src]

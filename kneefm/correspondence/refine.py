@@ -8,7 +8,9 @@ Both methods alternate the two conversions of :mod:`kneefm.correspondence.pointm
   embeddings at those pairs, ``argmin_{CᵀC=I} Σ_i m_i ||Phi_dst[t2s_i] C − Phi_src[i]||²`` — an
   area-weighted orthogonal Procrustes problem whose solution is the polar factor of
   ``Phi_dst[t2s]ᵀ M_src Phi_src``, i.e. the nearest orthogonal matrix to
-  :func:`~kneefm.correspondence.pointmap.fmap_from_pointmap`. Stops when ``t2s`` stops changing.
+  :func:`~kneefm.correspondence.pointmap.fmap_from_pointmap`. Stops when ``t2s`` stops changing, or
+  when it repeats an earlier one (a cycle), with the ``C`` that the full ``n_iter`` iterations would
+  end on (exact: the iteration is a deterministic recursion).
 * ZoomOut (Melzi et al. 2019): the same alternation without the orthogonal projection, growing
   the spectral size by ``step`` per iteration from ``C``'s size (or ``k_start``) to ``k_max``. The
   spectral up-sampling makes the map progressively higher-frequency and fixes errors that a
@@ -22,10 +24,15 @@ point-map step (extrinsic orientation prior, see :mod:`kneefm.correspondence.ori
 
 from __future__ import annotations
 
+import collections
+import hashlib
+
 import numpy as np
 
 from kneefm.correspondence.fmap_solvers import nearest_orthogonal
-from kneefm.correspondence.pointmap import fmap_from_pointmap, pointmap_from_fmap
+from kneefm.correspondence.pointmap import (nearest_neighbours, pointmap_from_fmap, subset_embedding,
+                                            weighted_source_basis)
+from kneefm.correspondence.validation import check_spectrum
 from kneefm.errors import KneeFMError
 from kneefm.geometry.sampling import farthest_point_indices
 from kneefm.geometry.shape import Shape
@@ -54,10 +61,90 @@ def sample_cell_areas(shape: Shape, samples: np.ndarray | None) -> np.ndarray | 
     so its own vertex areas would weight it wrongly where the mesh density varies."""
     if samples is None:
         return None
-    from scipy.spatial import cKDTree
+    verts = np.ascontiguousarray(shape.verts, dtype=np.float64)
+    mass = np.ascontiguousarray(shape.vertex_areas, dtype=np.float64)
+    samples = np.ascontiguousarray(samples, dtype=np.int64)
+    h = hashlib.blake2b(digest_size=16)
+    for part in (verts, mass, samples):
+        h.update(part.tobytes())
+    key = (h.digest(), verts.shape, samples.shape)
+    if key not in _CELL_CACHE:
+        from scipy.spatial import cKDTree
 
-    nearest = cKDTree(shape.verts[samples]).query(shape.verts)[1]
-    return np.bincount(nearest, weights=shape.vertex_areas, minlength=len(samples))
+        nearest = cKDTree(verts[samples]).query(verts)[1]
+        _CELL_CACHE[key] = np.bincount(nearest, weights=mass, minlength=len(samples))
+        while len(_CELL_CACHE) > 32:
+            _CELL_CACHE.popitem(last=False)
+    else:
+        _CELL_CACHE.move_to_end(key)
+    return _CELL_CACHE[key].copy()
+
+
+#: memo of :func:`sample_cell_areas`, keyed on the content of the geometry and the sample (so it also
+#: holds across the tasks of a worker process, whose shapes arrive as new objects): the template's
+#: cells serve every subject of a run, and the orientation prior's two candidates share the subject's
+_CELL_CACHE: "collections.OrderedDict[tuple, np.ndarray]" = collections.OrderedDict()
+
+
+class _SampledAlternation:
+    """The two conversions of a refinement on fixed query (source) and candidate (destination)
+    vertex subsets, with everything independent of ``C`` formed once per refinement: the source
+    embedding rows ``[Phi_src[sub_src, :k], e_src[sub_src]]``, the destination rows
+    ``Phi_dst[sub_dst]`` and ``e_dst[sub_dst]``, and the quadrature ``M Phi_src[sub_src]``. The same
+    numbers as :func:`~kneefm.correspondence.pointmap.pointmap_from_fmap` /
+    :func:`~kneefm.correspondence.pointmap.fmap_from_pointmap` on those subsets (rows are
+    selected before, not after, the products; tests compare), without forming the full
+    ``Phi_dst C`` or re-validating the spectra in every iteration. Inputs are validated by the
+    caller's first :func:`~kneefm.correspondence.pointmap.pointmap_from_fmap` on the same arguments.
+    """
+
+    def __init__(self, shape_src: Shape, shape_dst: Shape, k_src: int, extra_src, extra_dst,
+                 sub_src: np.ndarray | None, sub_dst: np.ndarray | None, weights: np.ndarray | None):
+        self.rows_src = slice(None) if sub_src is None else sub_src
+        self.sub_dst = sub_dst
+        rows_dst = slice(None) if sub_dst is None else sub_dst
+        self.evecs_src, self.evecs_dst = shape_src.evecs, shape_dst.evecs
+        self.extra_src = None if extra_src is None else np.asarray(extra_src, dtype=np.float64)
+        self.phi_dst = shape_dst.evecs[rows_dst]                                # (n_dst', K_dst)
+        self.extra_dst = None if extra_dst is None else np.asarray(extra_dst, dtype=np.float64)[rows_dst]
+        self.quadrature = weighted_source_basis(shape_src, k_src, sub_src, weights)  # (n_src', k_src)
+        self._queries: dict[int, np.ndarray] = {}
+
+    def pointmap(self, C: np.ndarray) -> np.ndarray:
+        """``t2s`` of the source subset into destination vertices (full indices), (n_src',)."""
+        k_dst, k_src = C.shape
+        if k_src not in self._queries:
+            self._queries[k_src] = subset_embedding(self.evecs_src, self.extra_src, self.rows_src, k_src)
+        idx = nearest_neighbours(subset_embedding(self.phi_dst, self.extra_dst, slice(None), k_dst, C),
+                                 self._queries[k_src])
+        return idx if self.sub_dst is None else self.sub_dst[idx]
+
+    def fmap(self, t2s: np.ndarray, k_src: int, k_dst: int) -> np.ndarray:
+        """``C_{src->dst}`` (k_dst, k_src) of the subset's matches ``t2s`` (full destination indices)."""
+        return self.evecs_dst[t2s, :k_dst].T @ self.quadrature[:, :k_src]
+
+
+def iterate_to_cycle(step, C0, t2s0: np.ndarray, n_iter: int):
+    """``(C_n, t2s_n)`` of the recursion ``(C_m, t2s_m) = step(t2s_{m−1})`` after ``n = n_iter`` steps.
+
+    ``step`` is deterministic, so once ``t2s_it`` equals an earlier ``t2s_j`` the sequence is
+    periodic from ``j`` on with period ``p = it − j`` (``p = 1``: a fixed point) and the state after
+    ``n`` steps is the stored one of the same phase, ``m = j + 1 + (n − 1 − j) mod p``: the loop
+    stops there with the result of all ``n`` steps, exactly (not an approximation).
+
+    Shapes:
+        t2s: (n_src',) int arrays compared with ``np.array_equal``; ``C`` is carried through.
+    """
+    history, Cs = [np.asarray(t2s0)], [C0]
+    for it in range(1, int(n_iter) + 1):
+        C, t2s = step(history[-1])
+        Cs.append(C)
+        j = next((j for j in range(len(history) - 1, -1, -1) if np.array_equal(history[j], t2s)), None)
+        if j is not None:
+            m = j + 1 + (int(n_iter) - 1 - j) % (it - j)
+            return Cs[m], (t2s if m == it else history[m])
+        history.append(t2s)
+    return Cs[-1], history[-1]
 
 
 def icp_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, n_iter: int = 10,
@@ -75,16 +162,18 @@ def icp_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, n_iter: int = 
     """
     C = np.asarray(C, dtype=np.float64)
     k_dst, k_src = C.shape
+    n_iter = int(n_iter)
     sub_src = sample_vertices(shape_src, n_samples)
     sub_dst = sample_vertices(shape_dst, None if n_samples is None else 2 * n_samples)
     weights = sample_cell_areas(shape_src, sub_src)
-    t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst)
-    for _ in range(int(n_iter)):
-        C = nearest_orthogonal(fmap_from_pointmap(t2s, shape_src, shape_dst, (k_src, k_dst), sub_src, weights))
-        new = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst)
-        if np.array_equal(new, t2s):
-            break
-        t2s = new
+    t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst)   # validates
+    steps = _SampledAlternation(shape_src, shape_dst, k_src, extra_src, extra_dst, sub_src, sub_dst, weights)
+
+    def step(t2s):
+        C = nearest_orthogonal(steps.fmap(t2s, k_src, k_dst))
+        return C, steps.pointmap(C)
+
+    C, t2s = iterate_to_cycle(step, C, t2s, n_iter)
     if sub_src is not None or sub_dst is not None:
         t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
     return C, t2s
@@ -121,10 +210,13 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
     sub_src = sample_vertices(shape_src, n_samples)
     sub_dst = sample_vertices(shape_dst, None if n_samples is None else 2 * n_samples)
     weights = sample_cell_areas(shape_src, sub_src)
-    t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst)
+    t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst)   # validates
+    check_spectrum(shape_src, k_max, role="source")
+    check_spectrum(shape_dst, k_max, role="destination")
+    steps = _SampledAlternation(shape_src, shape_dst, k_max, extra_src, extra_dst, sub_src, sub_dst, weights)
     for k in sizes:
-        C = fmap_from_pointmap(t2s, shape_src, shape_dst, k, sub_src, weights)
-        t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst)
+        C = steps.fmap(t2s, k, k)
+        t2s = steps.pointmap(C)
     if sub_src is not None or sub_dst is not None:
         t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
     return C, t2s

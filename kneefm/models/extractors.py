@@ -39,6 +39,40 @@ class ResidualBlock(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.relu(self.body(x) + self.skip(x))
 
+    def folded_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The eval-mode :meth:`forward` with each BatchNorm folded into the Linear before it
+        (:func:`fold_linear_bn`): the same map up to float rounding, two matrix products and no
+        normalisation passes. Only for eval mode (running statistics); training is unchanged.
+
+        Shapes:
+            x (N, in_dim) -> (N, out_dim)
+        """
+        W1, b1 = fold_linear_bn(self.body[0], self.body[1])
+        W2, b2 = fold_linear_bn(self.body[3], self.body[4])
+        h = torch.relu(torch.nn.functional.linear(x, W1, b1))
+        return torch.relu(torch.nn.functional.linear(h, W2, b2) + self.skip(x))
+
+
+def fold_linear_bn(linear: nn.Linear, bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weights of ``x -> BN_eval(linear(x))`` as one affine map ``x Wᵀ + b``.
+
+    ``BN_eval(y) = γ (y − μ) / sqrt(σ² + ε) + β`` with the running ``μ``, ``σ²``; with ``s = γ / sqrt(σ² + ε)``:
+    ``W = diag(s) W_lin``, ``b = s (b_lin − μ) + β``.
+
+    Shapes:
+        linear: in -> out, bn: out -> W (out, in), b (out,).
+    """
+    if bn.running_mean is None or bn.running_var is None:
+        raise KneeFMError("BatchNorm without running statistics cannot be folded (track_running_stats=False)")
+    scale = torch.rsqrt(bn.running_var + bn.eps)
+    if bn.weight is not None:
+        scale = bn.weight * scale
+    bias = linear.bias if linear.bias is not None else torch.zeros_like(bn.running_mean)
+    shift = (bias - bn.running_mean) * scale
+    if bn.bias is not None:
+        shift = shift + bn.bias
+    return linear.weight * scale[:, None], shift
+
 
 class ResidualMLP(nn.Module):
     """FMNet feature refiner: ``n_blocks`` residual blocks of width ``width`` applied per vertex.
@@ -63,6 +97,22 @@ class ResidualMLP(nn.Module):
     def forward(self, x: torch.Tensor, edge_index: torch.Tensor | None = None) -> torch.Tensor:
         _check_features(x)
         return self.blocks(x)
+
+    def inference(self, x: torch.Tensor, edge_index: torch.Tensor | None = None) -> torch.Tensor:
+        """Eval-mode :meth:`forward` with BatchNorm folded into the Linear layers
+        (:meth:`ResidualBlock.folded_forward`; equal up to float rounding, tests compare), run without
+        autograd. In training mode it is :meth:`forward` (batch statistics cannot be folded).
+
+        Shapes:
+            x (N, in_dim) -> (N, width)
+        """
+        _check_features(x)
+        with torch.inference_mode():
+            if self.training:
+                return self.blocks(x)
+            for block in self.blocks:
+                x = block.folded_forward(x)
+            return x
 
 
 class _MeshGNN(nn.Module):

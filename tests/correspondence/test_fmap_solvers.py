@@ -126,3 +126,21 @@ def test_descriptor_coefficients_and_standardise(bumpy):
     F_nan[3, 1] = np.nan
     with pytest.raises(KneeFMError, match="NaN"):
         descriptor_coefficients(shape, F_nan, 10)
+
+
+def test_standardise_descriptors_equals_the_previous_formula():
+    """The in-place version is the former expression bit for bit (constant channels, negative
+    peaks, a channel constant up to round-off)."""
+    r = np.random.default_rng(4)
+    n = 500
+    mass = r.uniform(0.5, 1.5, n)
+    F = np.c_[r.normal(size=(n, 5)), -3.0 - np.abs(r.normal(size=n)), np.full(n, 7.0),
+              7.0 + 1e-15 * r.normal(size=n), np.zeros(n)]
+    w = mass / mass.sum()
+    Fc = F - w @ F
+    rms = np.sqrt(w @ Fc ** 2)
+    constant = rms <= 1e-12 * np.maximum(np.max(np.abs(F), axis=0), 1e-300)
+    previous = np.where(constant[None, :], 0.0, Fc / np.where(constant, 1.0, rms)[None, :])
+    out = standardise_descriptors(F, mass)
+    assert constant.tolist() == [False] * 6 + [True, True, True]
+    assert np.array_equal(out, previous) and np.array_equal(np.signbit(out), np.signbit(previous))

@@ -76,3 +76,43 @@ def test_pointmap_errors(permuted_pair):
         fmap_from_pointmap(perm[:-1], T, S, 5)
     with pytest.raises(KneeFMError, match="indices"):
         fmap_from_pointmap(perm + S.n_verts, T, S, 5)
+
+
+@pytest.mark.parametrize("block", [1, 7, 256, 5000])
+def test_nearest_neighbours_independent_of_block(block):
+    """Blocking only splits the query rows: the same argmins for any block size, and equal to the
+    float64 brute force on well-separated random data."""
+    r = np.random.default_rng(5)
+    P, Q = r.normal(size=(700, 41)), r.normal(size=(300, 41))
+    ref = np.argmin(((Q[:, None, :] - P[None, :, :]) ** 2).sum(-1), axis=1)
+    assert np.array_equal(nearest_neighbours(P, Q, block=block), ref)
+    assert np.array_equal(nearest_neighbours(P, Q, block=block), nearest_neighbours(P, Q, block=2048))
+
+
+def test_subset_pointmap_equals_full_then_subset(permuted_pair):
+    """Rows are selected before the product Phi_dst C; same map as forming all of Phi_dst C first."""
+    from kneefm.correspondence.pointmap import spectral_embeddings, subset_embedding
+
+    T, S, perm = permuted_pair
+    r = np.random.default_rng(2)
+    C = fmap_from_pointmap(perm, T, S, 15) + 0.1 * r.normal(size=(15, 15))
+    e_T, e_S = 0.02 * T.verts, 0.02 * S.verts
+    src, dst = np.sort(r.choice(T.n_verts, 200, replace=False)), np.sort(r.choice(S.n_verts, 400, replace=False))
+    a, b = spectral_embeddings(C, T, S)
+    a, b = np.concatenate([a, e_T], 1), np.concatenate([b, e_S], 1)
+    np.testing.assert_allclose(subset_embedding(S.evecs, e_S, dst, 15, C), b[dst], rtol=0, atol=1e-14)
+    ref = dst[np.argmin(((a[src][:, None] - b[dst][None]) ** 2).sum(-1), axis=1)]      # float64 brute force
+    assert np.array_equal(pointmap_from_fmap(C, T, S, e_T, e_S, src, dst), ref)
+    full = np.argmin(((a[:, None] - b[None]) ** 2).sum(-1), axis=1)
+    assert np.array_equal(pointmap_from_fmap(C, T, S, e_T, e_S), full)
+
+
+def test_weighted_source_basis_formula(permuted_pair):
+    from kneefm.correspondence.pointmap import weighted_source_basis
+
+    T = permuted_pair[0]
+    assert np.array_equal(weighted_source_basis(T, 8), np.diag(T.vertex_areas) @ T.evecs[:, :8])
+    sub, w = np.arange(0, T.n_verts, 5), np.linspace(1.0, 2.0, len(np.arange(0, T.n_verts, 5)))
+    expected = (w * T.area / w.sum())[:, None] * T.evecs[sub, :8]
+    np.testing.assert_allclose(weighted_source_basis(T, 8, sub, w), expected, rtol=1e-15, atol=0)
+    assert np.array_equal(weighted_source_basis(T, 12, sub, w)[:, :8], weighted_source_basis(T, 8, sub, w))
