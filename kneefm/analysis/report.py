@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from kneefm.analysis.reconstruction_dice import reconstruction_dice
+from kneefm.analysis.reconstruction_dice import TruthMasks, reconstruction_dice
 from kneefm.analysis.params import ModelSpec, SSMParams
 from kneefm.errors import KneeFMError
 from kneefm.ssm import (RegisteredSet, ShapeModel, build_models, compactness, fit_shape, generalisation,
@@ -234,15 +234,17 @@ def summarise_scheme(parts: dict[str, dict], models: dict[str, ShapeModel], fitt
 
 def dice_scores(reconstructions: dict[str, np.ndarray], test_ids: list[str], transforms: dict, slices, faces,
                 dataset, max_subjects: int | None) -> dict[str, dict]:
-    """Dice per model key, structure and subject (each label map read once). Returns key -> entry."""
+    """Dice per model key, structure and subject (each label map and its ground-truth masks read
+    once). Returns key -> entry."""
     ids = test_ids if max_subjects is None else test_ids[:max_subjects]
     per = {key: {} for key in reconstructions}
     for k, sid in enumerate(ids):
         label_map = dataset.read(sid)
+        truth = TruthMasks.read(label_map, dataset, slices)   # once per subject, for every model
         r, t, s = transforms[sid]
         for key, rec in reconstructions.items():
             aligned = {name: rec[k, sl] for name, sl in slices.items()}
-            per[key][sid] = reconstruction_dice(aligned, faces, r, t, s, label_map, dataset)
+            per[key][sid] = reconstruction_dice(aligned, faces, r, t, s, label_map, dataset, truth)
     out = {}
     for key, subj in per.items():
         if not subj:

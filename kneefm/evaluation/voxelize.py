@@ -9,7 +9,10 @@ smaller structure (the cartilages). This module does the same:
   the outside; Open3D ``RaycastingScene``), with a majority vote over three ray directions
   that guards against rays grazing an edge or a vertex;
 * only voxel centres inside the mesh's bounding box (in voxel space, through the full inverse
-  affine, so oblique and anisotropic grids are handled) are tested.
+  affine, so oblique and anisotropic grids are handled) are tested;
+* several structures are voxelised box by box and painted into the box that holds them all
+  (:func:`voxelize_structures_cropped`; :func:`voxelize_structures` puts that box into the
+  full grid), so the cost follows the meshes' size, not the grid's.
 """
 
 from __future__ import annotations
@@ -43,9 +46,10 @@ def _check_mesh(verts, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _warn_if_open(faces: np.ndarray, name: str) -> None:
     """Warn when some edge is used by an odd number of faces (the surface has a boundary)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    n_open = int(np.count_nonzero(counts % 2))
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    keys = np.sort(e.min(1) * (int(faces.max()) + 1) + e.max(1))   # one int64 per undirected edge
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    n_open = int(np.count_nonzero(np.diff(np.r_[starts, len(keys)]) % 2))
     if n_open:
         warnings.warn(f"{name}: mesh is not closed ({n_open} boundary edges); inside/outside by "
                       f"ray parity may be wrong near the holes", RuntimeWarning, stacklevel=3)
@@ -92,9 +96,10 @@ def _scanline_parity(scene, affine: np.ndarray, centre: np.ndarray, lo: np.ndarr
     # a hit at t flips the voxels m = 0.. of the box with m + off > t, off = lo - start_index
     off = int(lo[axis] - start_index)
     first = np.clip(np.floor(hits["t_hit"].numpy()).astype(np.int64) - off + 1, 0, length)
-    crossings = np.zeros((len(rays), length + 1), dtype=np.int32)
-    np.add.at(crossings, (ray_ids, first), 1)
-    inside = (np.cumsum(crossings[:, :length], axis=1) % 2).astype(bool)
+    # parity of the hits per (ray, first voxel flipped), then running parity along the row
+    flips = np.bincount(ray_ids * (length + 1) + first, minlength=len(rays) * (length + 1)) % 2
+    flips = flips.astype(np.uint8).reshape(len(rays), length + 1)[:, :length]
+    inside = np.bitwise_xor.accumulate(flips, axis=1).view(bool)
     inside = inside.reshape(len(r0), len(r1), length)
     # axes of `inside` are (others[0], others[1], axis); put them back in grid order
     return np.moveaxis(inside, 2, axis)
@@ -148,7 +153,17 @@ def voxelize_mesh(verts, faces, shape, affine=None, *, spacing=None, method: str
     Shapes:
         verts ``(n, 3)`` float, faces ``(f, 3)`` int, affine ``(4, 4)``; returns bool ``(X, Y, Z)``.
     """
-    v, f = _check_mesh(verts, faces, name)
+    a, shape = _check_grid(shape, affine, spacing, method, nsamples, name)
+    out = np.zeros(shape, dtype=bool)
+    found = _inside_box(verts, faces, shape, a, method, nsamples, name)
+    if found is not None:
+        lo, box = found
+        out[tuple(slice(l, l + n) for l, n in zip(lo, box.shape))] = box
+    return out
+
+
+def _check_grid(shape, affine, spacing, method: str, nsamples: int, name: str) -> tuple[np.ndarray, tuple]:
+    """The resolved (4, 4) affine and the grid shape as 3 ints, after checking the options."""
     shape = tuple(int(s) for s in shape)
     if len(shape) != 3 or min(shape) < 1:
         raise KneeFMError(f"{name}: grid shape must be 3 positive ints, got {shape}")
@@ -156,27 +171,31 @@ def voxelize_mesh(verts, faces, shape, affine=None, *, spacing=None, method: str
         raise KneeFMError(f"unknown voxelisation method {method!r}; use 'scanline' or 'points'")
     if nsamples < 1 or nsamples % 2 == 0:
         raise KneeFMError(f"nsamples must be a positive odd number, got {nsamples}")
-    a = resolve_affine(affine, spacing)
-    _warn_if_open(f, name)
+    return resolve_affine(affine, spacing), shape
 
-    out = np.zeros(shape, dtype=bool)
+
+def _inside_box(verts, faces, shape: tuple, a: np.ndarray, method: str, nsamples: int,
+                name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Inside/outside of the voxels in the mesh's bounding box (clipped to the grid), as
+    :func:`voxelize_mesh` decides it; ``None`` when the box misses the grid.
+
+    Shapes: -> lo (3,) int64 first voxel of the box, box bool (bx, by, bz).
+    """
+    v, f = _check_mesh(verts, faces, name)
+    _warn_if_open(f, name)
     idx = world_to_voxel(v, a)
     lo_mesh = np.floor(idx.min(axis=0)).astype(np.int64)
     lo = np.maximum(lo_mesh, 0)
     hi = np.minimum(np.ceil(idx.max(axis=0)).astype(np.int64), np.array(shape) - 1)
     if np.any(hi < lo):
-        return out  # mesh entirely outside the grid
-
+        return None  # mesh entirely outside the grid
     centre = v.mean(axis=0)
     scene = _scene(v, f, centre)
     if method == "scanline":
         votes = sum(_scanline_parity(scene, a, centre, lo, hi, int(lo_mesh[ax]) - 1,
                                      ax).astype(np.uint8) for ax in range(3))
-        box = votes >= 2
-    else:
-        box = _point_occupancy(scene, a, centre, lo, hi, nsamples)
-    out[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] = box
-    return out
+        return lo, votes >= 2
+    return lo, _point_occupancy(scene, a, centre, lo, hi, nsamples)
 
 
 def combine_masks(masks: Mapping[str, np.ndarray], labels: Mapping[str, int]) -> np.ndarray:
@@ -191,21 +210,32 @@ def combine_masks(masks: Mapping[str, np.ndarray], labels: Mapping[str, int]) ->
     """
     if not masks:
         raise KneeFMError("no masks to combine")
-    missing = [n for n in masks if n not in labels]
-    if missing:
-        raise KneeFMError(f"no label value given for structure(s) {missing}")
-    values = [int(labels[n]) for n in masks]
-    if any(not 1 <= val <= 255 for val in values) or len(set(values)) != len(values):
-        raise KneeFMError(f"label values must be distinct integers in 1..255, got "
-                          f"{ {n: labels[n] for n in masks} }")
+    values = _label_values(masks, labels)
     shapes = {np.shape(m) for m in masks.values()}
     if len(shapes) != 1:
         raise KneeFMError(f"masks have different shapes: {sorted(shapes)}")
     counts = {n: int(np.count_nonzero(m)) for n, m in masks.items()}
     out = np.zeros(shapes.pop(), dtype=np.uint8)
-    for n in sorted(masks, key=lambda n: (-counts[n], n)):
-        out[np.asarray(masks[n], dtype=bool)] = int(labels[n])
+    for n in _paint_order(counts):
+        out[np.asarray(masks[n], dtype=bool)] = values[n]
     return out
+
+
+def _label_values(names, labels: Mapping[str, int]) -> dict[str, int]:
+    """``{structure: label value}`` for ``names``, checked: given, distinct, in 1..255."""
+    missing = [n for n in names if n not in labels]
+    if missing:
+        raise KneeFMError(f"no label value given for structure(s) {missing}")
+    values = {n: int(labels[n]) for n in names}
+    if any(not 1 <= val <= 255 for val in values.values()) or len(set(values.values())) != len(values):
+        raise KneeFMError(f"label values must be distinct integers in 1..255, got "
+                          f"{ {n: labels[n] for n in names} }")
+    return values
+
+
+def _paint_order(counts: Mapping[str, int]) -> list[str]:
+    """Largest structure (most voxels) first, ties by name: the last painted (smallest) wins."""
+    return sorted(counts, key=lambda n: (-counts[n], n))
 
 
 def voxelize_structures(meshes: Mapping[str, tuple], shape, affine=None, labels=None, *,
@@ -220,12 +250,46 @@ def voxelize_structures(meshes: Mapping[str, tuple], shape, affine=None, labels=
     Shapes:
         returns uint8 ``(X, Y, Z)``; 0 is background.
     """
+    lo, sub = voxelize_structures_cropped(meshes, shape, affine, labels, spacing=spacing, method=method)
+    out = np.zeros(tuple(int(s) for s in shape), dtype=np.uint8)
+    out[tuple(slice(l, l + n) for l, n in zip(lo, sub.shape))] = sub
+    return out
+
+
+def voxelize_structures_cropped(meshes: Mapping[str, tuple], shape, affine=None, labels=None, *,
+                                spacing=None, method: str = "scanline") -> tuple[np.ndarray, np.ndarray]:
+    """:func:`voxelize_structures` restricted to the box holding every mesh's voxels.
+
+    ``full[lo[0]:lo[0] + bx, ...] == box`` and ``full`` is 0 elsewhere, where ``full`` is what
+    :func:`voxelize_structures` returns (the same numbers: each mesh is voxelised in its own
+    bounding box, the boxes are painted as :func:`combine_masks` paints whole masks). No
+    full-grid array is made. With every mesh outside the grid the box is empty, ``(0, 0, 0)``.
+
+    Shapes: -> lo (3,) int64, box uint8 (bx, by, bz).
+    """
     if labels is None:
         from kneefm.structures import DEFAULT_LABELS
         labels = DEFAULT_LABELS
-    masks = {n: voxelize_mesh(vf[0], vf[1], shape, affine, spacing=spacing, method=method,
-                              name=n) for n, vf in meshes.items()}
-    return combine_masks(masks, labels)
+    if not meshes:
+        raise KneeFMError("no masks to combine")
+    values = _label_values(meshes, labels)
+    a, grid = _check_grid(shape, affine, spacing, method, 3, "grid")
+    boxes = {}
+    for n, (verts, faces) in meshes.items():
+        found = _inside_box(verts, faces, grid, a, method, 3, n)
+        if found is not None:
+            boxes[n] = found
+    if not boxes:
+        return np.zeros(3, dtype=np.int64), np.zeros((0, 0, 0), dtype=np.uint8)
+    lo = np.min([b[0] for b in boxes.values()], axis=0)
+    hi = np.max([b[0] + b[1].shape for b in boxes.values()], axis=0)
+    out = np.zeros(tuple(hi - lo), dtype=np.uint8)
+    counts = {n: int(np.count_nonzero(box)) for n, (_, box) in boxes.items()}
+    for n in _paint_order(counts):
+        at, box = boxes[n]
+        region = out[tuple(slice(s, s + m) for s, m in zip(at - lo, box.shape))]
+        region[box] = values[n]
+    return lo, out
 
 
-__all__ = ["voxelize_mesh", "voxelize_structures", "combine_masks"]
+__all__ = ["voxelize_mesh", "voxelize_structures", "voxelize_structures_cropped", "combine_masks"]

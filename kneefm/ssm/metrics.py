@@ -23,6 +23,23 @@ nearest in RMS, and the minimum is taken over those. Mean and RMS distance order
 identically (their ratio depends only on the spread of per-vertex distances), so this equals the
 exhaustive minimum in practice; ``candidates=None`` gives the exhaustive, guaranteed-exact search.
 
+How :func:`specificity` computes it (the same numbers as forming every sample, faster):
+
+- the squared distances of the pre-selection are taken in the model's coefficient space: with
+  the part's mode rows ``P`` (3n_r x c), the centred training shapes ``Y_j`` (3n_r,), the Gram
+  matrix ``G = P^T P`` and the projections ``Q_j = P^T Y_j``, a sample ``X_s(m) = P_m b_s`` has
+  ``||X_s - Y_j||^2 = b_s^T G_mm b_s + ||Y_j||^2 - 2 b_s^T Q_j[:m]`` — exact, O(S N m) instead of
+  O(S N n) (``P`` need not be orthonormal over the part's rows: SOMOS parts, single structures);
+- the exact mean distances are evaluated only for the candidates that can still be the nearest:
+  a lower bound from vertex groups (``sum_i ||e_i|| >= sum_g ||sum_{i in g} e_i||``, groups of
+  ~16 neighbouring vertices, :func:`spatial_groups`) orders them and rules out those whose bound
+  exceeds the best distance found (:func:`_nearest_mean`). On a 30-subject, 5-structure phantom
+  run the bound is within ~2-4 % of the distance and ~1.1-1.5 of the 10 candidates are evaluated
+  per sample. The minimum is the same as over all candidates;
+- exact distances use planar coordinates (x, y, z planes of n_r values), samples formed only
+  in chunks, float64 throughout and per vertex the operations of :func:`paired_distance`, so
+  they agree with forming every sample to round-off (measured: 4e-16 relative).
+
 Shapes: shapes (K, n, 3), model with n vertices -> arrays indexed by the requested mode counts.
 """
 
@@ -111,9 +128,118 @@ def generalisation(model: ShapeModel, shapes: np.ndarray, n_modes=None, align: b
     return {"n_modes": np.array(ms), "distance": np.array(g), "per_shape": np.array(per), "hook": extra}
 
 
+def _planar(points: np.ndarray) -> np.ndarray:
+    """Coordinates as x, y, z planes. Shapes: (K, n, 3) -> (K, 3, n) contiguous float64."""
+    return np.ascontiguousarray(np.asarray(points, dtype=np.float64).transpose(0, 2, 1))
+
+
+def _candidates(sq: np.ndarray, candidates: int | None) -> np.ndarray:
+    """Indices of the ``candidates`` smallest entries of each row (all columns for None).
+
+    Shapes: sq (S, N) -> (S, k).
+    """
+    n_s, n_t = sq.shape
+    k = n_t if candidates is None else max(1, min(int(candidates), n_t))
+    if k < n_t:
+        return np.argpartition(sq, k - 1, axis=1)[:, :k]
+    return np.tile(np.arange(k), (n_s, 1))
+
+
+#: coordinates per chunk of samples (the (chunk, 3, n) arrays of :func:`_nearest_mean`, ~2M)
+_CHUNK_ELEMENTS = 1 << 21
+#: vertices per group of the lower bound (:func:`spatial_groups`)
+_GROUP_SIZE = 16
+#: a candidate is evaluated exactly unless its lower bound exceeds the best distance so far by
+#: this relative margin (far above the round-off of bound and distance, ~1e-15; far below the
+#: gap between them, a few %)
+_PRUNE_MARGIN = 1e-4
+
+
+def spatial_groups(points: np.ndarray, size: int = _GROUP_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """Partition of the vertices into compact groups of at most ``size``: the leaves of a
+    median split along the longest side of each group's bounding box (deterministic).
+
+    Shapes: points (n, 3) -> order (n,) (the vertices group by group), starts (G,) (first
+    position of each group in ``order``; for :func:`numpy.add.reduceat`).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    done, todo = [], [np.arange(len(pts))]
+    while todo:
+        idx = todo.pop()
+        if len(idx) <= size:
+            done.append(idx)
+            continue
+        p = pts[idx]
+        axis = int(np.argmax(p.max(0) - p.min(0)))
+        half = len(idx) // 2
+        part = np.argpartition(p[:, axis], half)
+        todo += [idx[part[half:]], idx[part[:half]]]
+    return np.concatenate(done), np.cumsum([0] + [len(g) for g in done[:-1]])
+
+
+def _norm_sums(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``sum_i ||a_i - b_i||`` over the last axis of planar arrays (broadcast), in the precision of
+    the inputs, per vertex ``sqrt((dx^2 + dy^2) + dz^2)`` as :func:`paired_distance` computes it,
+    summed in float64. Shapes: (..., 3, n) x2 -> (...)."""
+    diff = a - b
+    diff *= diff
+    d = diff[..., 0, :]
+    d += diff[..., 1, :]
+    d += diff[..., 2, :]
+    np.sqrt(d, out=d)
+    return d.sum(-1, dtype=np.float64)
+
+
+def _nearest_mean(samples: Callable[[np.ndarray], np.ndarray], sample_groups: Callable[[np.ndarray], np.ndarray],
+                  targets: np.ndarray, target_groups: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """``min_r d_mean(X_s, Y_{cand[s, r]})`` for every sample s, exactly, evaluating few candidates.
+
+    Lower bound: for any partition of the vertices into groups g, the triangle inequality gives
+    ``sum_i ||e_i|| >= sum_g ||sum_{i in g} e_i||`` (e_i = X_si - Y_ji), and the group sums of a
+    difference are the differences of the group sums. With compact groups of ~16 vertices
+    (:func:`spatial_groups`; the deformation between shapes is smooth) the bound is within a
+    few % of the distance at 1/16 of its cost. The candidates are taken in increasing bound;
+    one is evaluated exactly only while its bound is below the best distance so far (times
+    ``1 + _PRUNE_MARGIN``), so the minimum is that over all candidates (typically 1-2 of 10
+    are evaluated).
+
+    ``samples(idx)`` / ``sample_groups(idx)`` give samples ``idx`` and their group sums in planar
+    layout; exact distances by :func:`_norm_sums` (float64 inputs: float64 throughout).
+
+    Shapes: samples -> (len(idx), 3, n), sample_groups -> (len(idx), 3, G), targets (N, 3, n),
+    target_groups (N, 3, G), cand (S, k) -> (S,).
+    """
+    n_s, k = cand.shape
+    n, n_groups = targets.shape[2], target_groups.shape[2]
+    lower = np.empty((n_s, k))
+    step = max(1, _CHUNK_ELEMENTS // (k * 3 * n_groups))
+    for s0 in range(0, n_s, step):
+        idx = np.arange(s0, min(s0 + step, n_s))
+        lower[idx] = _norm_sums(target_groups[cand[idx]], sample_groups(idx)[:, None]) / n
+    order = np.argsort(lower, axis=1, kind="stable")
+    cand, lower = np.take_along_axis(cand, order, 1), np.take_along_axis(lower, order, 1)
+    best = np.full(n_s, np.inf)
+    step = max(1, _CHUNK_ELEMENTS // (3 * n))
+    for r in range(k):
+        active = np.flatnonzero(lower[:, r] < best * (1 + _PRUNE_MARGIN))
+        for s0 in range(0, len(active), step):
+            idx = active[s0:s0 + step]
+            d = _norm_sums(targets[cand[idx, r]], samples(idx)) / n
+            best[idx] = np.minimum(best[idx], d)
+    return best
+
+
+def _group_sums(planar: np.ndarray, groups: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Sums of planar coordinates over the vertex groups. Shapes: (..., n) -> (..., G)."""
+    order, starts = groups
+    return np.add.reduceat(planar[..., order], starts, axis=-1)
+
+
 def nearest_distances(samples: np.ndarray, shapes: np.ndarray, distance: str = "mean",
-                      candidates: int | None = 10, chunk: int = 100) -> np.ndarray:
+                      candidates: int | None = 10) -> np.ndarray:
     """``min_j d(samples[s], shapes[j])`` for every sample (see module docstring for ``candidates``).
+
+    The mean distance is exact in float64 (:func:`_nearest_mean`, groups of the shapes' mean).
 
     Shapes: samples (S, n, 3), shapes (N, n, 3) -> (S,).
     """
@@ -125,15 +251,11 @@ def nearest_distances(samples: np.ndarray, shapes: np.ndarray, distance: str = "
     sq = np.clip((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2 * a @ b.T, 0, None)  # (S, N)
     if distance == "rms":
         return np.sqrt(sq.min(1) / n)
-    k = len(shapes) if candidates is None else max(1, min(int(candidates), len(shapes)))
-    cand = np.argpartition(sq, k - 1, axis=1)[:, :k] if k < len(shapes) else np.tile(np.arange(k), (n_s, 1))
-    best = np.full(n_s, np.inf)
-    for s0 in range(0, n_s, chunk):
-        blk = samples[s0:s0 + chunk]
-        for r in range(k):
-            d = paired_distance(blk, shapes[cand[s0:s0 + chunk, r]], "mean")
-            np.minimum(best[s0:s0 + chunk], d, out=best[s0:s0 + chunk])
-    return best
+    groups = spatial_groups(np.asarray(shapes, dtype=np.float64).mean(0))
+    x, y = _planar(samples), _planar(shapes)
+    xg = _group_sums(x, groups)
+    return _nearest_mean(lambda idx: x[idx], lambda idx: xg[idx], y, _group_sums(y, groups),
+                         _candidates(sq, candidates))
 
 
 def specificity(model: ShapeModel, training_shapes: np.ndarray, n_modes=None, n_samples: int = 500,
@@ -145,16 +267,38 @@ def specificity(model: ShapeModel, training_shapes: np.ndarray, n_modes=None, n_
     Returns ``{"n_modes": (M,), "specificity": (M,), "std": (M,), "per_sample": (M, S)}``.
     """
     y = _check_shapes(model, training_shapes, "training shapes")
+    if distance not in DISTANCES:
+        raise KneeFMError(f"distance must be one of {DISTANCES}, got {distance!r}")
     ms = _mode_counts(model, n_modes)
     rows = model.vertex_rows(structures)
-    coeffs = model.sample_coefficients(n_samples, rng, distribution, bound)
+    n = len(rows)
+    coeffs = model.sample_coefficients(n_samples, rng, distribution, bound)      # (S, c)
     mean = model.mean.reshape(-1, 3)[rows]
     y = y[:, rows] - mean                     # centre on the model mean (better conditioning)
-    modes = model.modes[model.coordinate_index(structures)]   # (3 n_rows, c)
+    modes = model.modes[model.coordinate_index(structures)]   # (3 n_r, c), per vertex x, y, z
+    # coefficient-space pre-selection (module docstring): G = P^T P, Q_j = P^T Y_j, ||Y_j||^2
+    flat = y.reshape(len(y), -1)
+    gram, proj, yy = modes.T @ modes, flat @ modes, np.einsum("ij,ij->i", flat, flat)
+    # the modes with planar rows (x of every vertex, then y, then z): samples come out planar
+    modes_planar = np.ascontiguousarray(modes.reshape(n, 3, -1).transpose(2, 1, 0))    # (c, 3, n_r)
+    if distance == "mean":
+        groups = spatial_groups(mean)
+        y_planar = _planar(y)
+        targets = y_planar
+        target_groups = _group_sums(y_planar, groups)              # (N, 3, G)
+        modes_groups = _group_sums(modes_planar, groups)           # (c, 3, G)
     spec, std, per = [], [], []
     for m in ms:
-        samples = (coeffs[:, :m] @ modes[:, :m].T).reshape(n_samples, len(rows), 3)
-        d = nearest_distances(samples, y, distance, candidates)
+        b = coeffs[:, :m]
+        sq = np.clip(np.einsum("si,ij,sj->s", b, gram[:m, :m], b)[:, None] + yy[None, :] - 2 * b @ proj[:, :m].T,
+                     0, None)                                                   # (S, N)
+        if distance == "rms":
+            d = np.sqrt(sq.min(1) / n)
+        else:
+            p, pg = modes_planar[:m].reshape(m, 3 * n), modes_groups[:m].reshape(m, target_groups[0].size)
+            d = _nearest_mean(lambda idx: (coeffs[idx, :m] @ p).reshape(len(idx), 3, n),
+                              lambda idx: (coeffs[idx, :m] @ pg).reshape(len(idx), *target_groups.shape[1:]),
+                              targets, target_groups, _candidates(sq, candidates))
         spec.append(d.mean())
         std.append(d.std())
         per.append(d)

@@ -205,3 +205,30 @@ def test_default_config_file_parses():
     assert p.variance == 0.98 and p.cca_variance == 0.95 and p.fit_reg_weight == 0.0 and p.fit_form == "map"
     assert p.specificity_n_samples == 500 and p.specificity_distribution == "uniform" and p.dice
     assert [m.key for m in p.models] == ["pca_pdm", "pca_somos"]
+
+
+def test_cropped_reconstruction_dice_equals_whole_grid_dice(rng, sphere_mesh):
+    """Dice on the box of reconstruction + ground truth = Dice on the whole grid, for a
+    reconstruction that is shifted (partly off the grid, overlapping the other structure), one
+    entirely off the grid, and with the ground truth read once (TruthMasks) or not."""
+    from kneefm.analysis.reconstruction_dice import TruthMasks, reconstruction_dice
+    from kneefm.evaluation import voxelize_structures
+
+    reg, dataset = sphere_registered(rng, sphere_mesh)
+    sid = reg.subject_ids[-1]
+    k = list(reg.subject_ids).index(sid)
+    lm = dataset.read(sid)
+    r, t = np.linalg.qr(rng.normal(size=(3, 3)))[0], rng.normal(size=3)
+    r *= np.sign(np.linalg.det(r))
+    truth = TruthMasks.read(lm, dataset, ["FB", "FC"])
+    for shift in ({"FB": [0.0, 0, 0], "FC": [0.0, 0, 0]}, {"FB": [-14.0, 3, 0], "FC": [-9.0, 0, 2]},
+                  {"FB": [0.0, 0, 0], "FC": [400.0, 0, 0]}):
+        world = {s: reg.points[s][k] + shift[s] for s in ("FB", "FC")}
+        aligned = {s: world[s] @ r.T + t for s in world}                     # aligned = X R^T + t
+        full = voxelize_structures({s: (world[s], reg.faces[s]) for s in world}, lm.labels.shape, lm.affine,
+                                   {"FB": 1, "FC": 2})
+        want = {s: dice(full == v, dataset.structure_mask(lm, s)) for s, v in (("FB", 1), ("FC", 2))}
+        for got in (reconstruction_dice(aligned, reg.faces, r, t, 1.0, lm, dataset),
+                    reconstruction_dice(aligned, reg.faces, r, t, 1.0, lm, dataset, truth)):
+            assert got == pytest.approx(want, abs=1e-12)
+    assert want["FC"] == 0.0 and 0.5 < want["FB"] < 1.0                     # the last case: FC off the grid

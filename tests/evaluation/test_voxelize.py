@@ -172,3 +172,31 @@ def test_bad_inputs_raise_clear_errors():
                       {"FB": 1, "TB": 1})
     with pytest.warns(RuntimeWarning, match="not closed"):
         voxelize_mesh(verts, faces[10:], (5, 5, 5))
+
+
+@pytest.mark.parametrize("oblique", [False, True])
+def test_cropped_structures_equal_combined_full_grid_masks(oblique):
+    """voxelize_structures(_cropped) against combine_masks of whole-grid voxelize_mesh masks: one
+    mesh straddles the grid border, one lies outside, two overlap."""
+    from kneefm.evaluation.voxelize import voxelize_structures_cropped
+
+    shape = (36, 30, 26)
+    aff = oblique_affine() if oblique else np.diag([0.8, 1.0, 1.2, 1.0])
+    c = grid_centre(shape, aff)
+    sph = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=20)
+    unit_v, unit_f = np.asarray(sph.vertices), np.asarray(sph.triangles).astype(np.int64)
+    edge = (aff @ np.array([0.0, 15, 13, 1]))[:3]
+    meshes = {"FB": torus_mesh(c), "FC": (unit_v * 3.0 + c + [6.0, 0, 0], unit_f),
+              "TB": (unit_v * 5.0 + edge, unit_f), "TCM": (unit_v * 2.0 + c + 500.0, unit_f)}
+    labels = {"FB": 1, "FC": 2, "TB": 3, "TCM": 4}
+    masks = {n: voxelize_mesh(v, f, shape, aff) for n, (v, f) in meshes.items()}
+    assert masks["TB"].any() and masks["TB"][0].any() and not masks["TCM"].any()
+    assert (masks["FB"] & masks["FC"]).any()
+    ref = combine_masks(masks, labels)
+    assert np.array_equal(voxelize_structures(meshes, shape, aff, labels), ref)
+    lo, box = voxelize_structures_cropped(meshes, shape, aff, labels)
+    full = np.zeros(shape, np.uint8)
+    full[lo[0]:lo[0] + box.shape[0], lo[1]:lo[1] + box.shape[1], lo[2]:lo[2] + box.shape[2]] = box
+    assert np.array_equal(full, ref) and box.size < ref.size
+    lo, box = voxelize_structures_cropped({"TCM": meshes["TCM"]}, shape, aff, labels)
+    assert box.shape == (0, 0, 0)

@@ -58,3 +58,65 @@ def test_specificity_matches_direct_computation(rng):
     assert res["specificity"][0] == pytest.approx(1.0)    # the mean is 2 mm from both, at one of 2 points
     # analytic: |b| ~ U(0, 3), E||b| - 2| = (2 + 1/2) / 3 = 5/6, halved over the two points
     assert res["specificity"][1] == pytest.approx(5 / 12, abs=0.03)
+
+
+def _brute_specificity(model, train, ms, n_samples, rng, structures=None, candidates=10):
+    """The definition, sample by sample: form X_s(m) = mean + P_m b_s, RMS-nearest candidates,
+    exact mean distance to each, minimum. Shapes: -> (M, S)."""
+    rows = model.vertex_rows(structures)
+    b = model.sample_coefficients(n_samples, rng)
+    out = np.empty((len(ms), n_samples))
+    for a, m in enumerate(ms):
+        x = model.instance(b[:, :m])[:, rows] if m else np.broadcast_to(model.mean.reshape(-1, 3)[rows],
+                                                                       (n_samples, len(rows), 3))
+        y = train[:, rows]
+        for s in range(n_samples):
+            sq = ((x[s] - y) ** 2).sum((1, 2))
+            cand = np.argsort(sq)[:candidates] if candidates else np.arange(len(y))
+            out[a, s] = min(np.linalg.norm(x[s] - y[j], axis=1).mean() for j in cand)
+    return out
+
+
+@pytest.mark.parametrize("candidates", [3, None])
+def test_specificity_equals_the_definition_sample_by_sample(rng, candidates):
+    """Coefficient-space pre-selection, bound-pruned exact distances, per-structure rows: the
+    same numbers as forming every sample (SOMOS-like weights: modes not orthonormal on a part)."""
+    from kneefm.ssm.multi_structure import weighted_model
+
+    n, ms = 120, [0, 1, 3, 6]
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    base = np.stack([np.cos(t) * 20, np.sin(t) * 12, np.sin(2 * t) * 3], 1)            # smooth ring
+    fields = rng.normal(size=(6, 1, 3)) * np.stack([np.cos(k * t) for k in range(1, 7)])[:, :, None]
+    shapes = base + np.einsum("sk,knc->snc", rng.normal(size=(30, 6)) * [4, 3, 2, 1.5, 1, .5], fields)
+    shapes[15:] = shapes[:15] + rng.normal(scale=0.02, size=(15, 1, 3))  # near twins: close candidates
+    shapes += rng.normal(scale=0.05, size=shapes.shape)
+    slices = {"FB": slice(0, 70), "FC": slice(70, n)}
+    model = weighted_model(shapes, slices, {"FB": 1.0, "FC": 0.3}, variance=0.999)
+    assert model.n_modes >= 6
+    for structures in (None, ["FC"]):
+        res = specificity(model, shapes, n_modes=ms, n_samples=60, rng=3, structures=structures,
+                          candidates=candidates)
+        ref = _brute_specificity(model, shapes, ms, 60, 3, structures, candidates)
+        np.testing.assert_allclose(res["per_sample"], ref, rtol=1e-12)
+        np.testing.assert_allclose(res["specificity"], ref.mean(1), rtol=1e-12)
+
+
+def test_spatial_groups_partition_and_the_group_bound_holds(rng):
+    from kneefm.ssm.metrics import _group_sums, _norm_sums, _planar, spatial_groups
+
+    pts = rng.normal(size=(1000, 3)) * [30, 10, 5]
+    order, starts = spatial_groups(pts, size=16)
+    assert np.array_equal(np.sort(order), np.arange(1000))                  # a partition
+    sizes = np.diff(np.r_[starts, 1000])
+    assert sizes.max() <= 16 and sizes.min() >= 1
+    # groups are compact: their spread is far below the cloud's
+    spread = max(np.ptp(pts[order[s:s + k]], 0).max() for s, k in zip(starts, sizes))
+    assert spread < 0.5 * np.ptp(pts, 0).max()
+    # the bound sum_g ||sum_{i in g} e_i|| <= sum_i ||e_i||, tight for a smooth field
+    a, b = _planar(pts[None] + rng.normal(size=(5, 1000, 3))), _planar(pts[None])
+    exact = _norm_sums(a, b)
+    lower = _norm_sums(_group_sums(a, (order, starts)), _group_sums(b, (order, starts)))
+    assert np.all(lower <= exact * (1 + 1e-12))
+    smooth = _planar(pts[None] * 1.01 + 0.3)
+    assert _norm_sums(_group_sums(smooth, (order, starts)), _group_sums(b, (order, starts)))[0] == pytest.approx(
+        _norm_sums(smooth, b)[0], rel=0.05)
