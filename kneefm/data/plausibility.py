@@ -72,7 +72,15 @@ def label_statistics(labels: np.ndarray) -> dict[int, tuple[int, tuple[int, ...]
     """
     from scipy import ndimage
 
-    values, counts = np.unique(labels, return_counts=True)
+    labels = np.asarray(labels)
+    if labels.dtype.kind == "u" and labels.dtype.itemsize <= 2 and labels.size:
+        # one counting pass instead of np.unique's sort (same values and counts): uint8 / uint16
+        # maps have at most 65536 distinct values
+        counts = np.bincount(labels.ravel())
+        values = np.flatnonzero(counts)
+        counts = counts[values]
+    else:
+        values, counts = np.unique(labels, return_counts=True)
     boxes = ndimage.find_objects(labels)
     return {int(v): (int(c), tuple(s.stop - s.start for s in boxes[v - 1]))
             for v, c in zip(values, counts) if v > 0}

@@ -29,7 +29,6 @@ Shapes:
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from kneefm.errors import KneeFMError
 from kneefm.structures import DEFAULT_LABELS
@@ -38,7 +37,7 @@ from .autoseg_model import (AUTOSEG_PRESETS, OWN_STREAM_MODES, AutosegErrorModel
                             LabelConfusion, MissingPart, Protrusions, SpuriousIslands, resolve_error_model)
 from .autoseg_modes import STEPS, paint_islands
 from .rasterize import interpolation_matrix, upsample
-from .voxel_ops import CUBE, ball, box_origin, crop_box, random_voxel
+from .voxel_ops import ball, box_origin, crop_box, cube_dilate, cube_erode, random_voxel
 
 _BONE_OF = {DEFAULT_LABELS["FC"]: DEFAULT_LABELS["FB"], DEFAULT_LABELS["TCM"]: DEFAULT_LABELS["TB"],
             DEFAULT_LABELS["TCL"]: DEFAULT_LABELS["TB"]}
@@ -64,9 +63,9 @@ def boundary_noise(out, truth, spacing, rng, p: BoundaryNoise) -> None:
         if box is None:
             continue
         mb, nb, ob = m[box], noise[box], out[box]
-        inner = ndimage.binary_erosion(mb, CUBE)
+        inner = cube_erode(mb)
         ring_in = mb & ~inner & (nb < -p.threshold)
-        ring_out = ndimage.binary_dilation(mb, CUBE) & ~mb & (ob == 0) & (nb > p.threshold)
+        ring_out = cube_dilate(mb) & ~mb & (ob == 0) & (nb > p.threshold)
         ob[ring_in & (ob == value)] = 0
         ob[ring_out] = value
 
@@ -78,7 +77,7 @@ def label_confusion(out, truth, spacing, rng, p: LabelConfusion) -> None:
             box = crop_box(out == cart)
             if box is None:
                 continue
-            interface = (out[box] == cart) & ndimage.binary_dilation(out[box] == bone, CUBE)
+            interface = (out[box] == cart) & cube_dilate(out[box] == bone)
             c = random_voxel(rng, interface)
             if c is not None:
                 sl, mask = ball(out.shape, c + box_origin(box), rng.uniform(*p.radius_mm), spacing)
@@ -115,7 +114,7 @@ def protrusions(out, truth, spacing, rng, p: Protrusions) -> None:
         box = crop_box(out == bone)
         if box is None:
             continue
-        boundary = (out[box] == bone) & ~ndimage.binary_erosion(out[box] == bone, CUBE)
+        boundary = (out[box] == bone) & ~cube_erode(out[box] == bone)
         for _ in range(int(rng.integers(p.count[0], p.count[1] + 1))):
             c = random_voxel(rng, boundary)
             if c is None:

@@ -73,8 +73,16 @@ class SubjectDeformation:
         d[:, 0] += dx
         d[:, 2] += dz
         if len(self.rbf_centers):
-            diff = b[:, None, :] - self.rbf_centers[None, :, :].astype(b.dtype)
-            g = np.exp(-(diff * diff).sum(-1) / (2.0 * self.rbf_sigma ** 2))
+            centers = self.rbf_centers.astype(b.dtype)
+            # r2[i, k] = |b_i - c_k|^2 = (dx^2 + dy^2) + dz^2, summed left to right: the same float
+            # operations as ``(diff * diff).sum(-1)`` on the (m, K, 3) difference (numpy reduces a
+            # length-3 axis left to right; checked bit for bit, tests/data/test_phantom_pinned.py),
+            # without the slow reduction over a length-3 axis
+            r2 = 0.0
+            for a in range(3):
+                da = b[:, a, None] - centers[None, :, a]
+                r2 = da * da if a == 0 else r2 + da * da
+            g = np.exp(-r2 / (2.0 * self.rbf_sigma ** 2))
             d = d + g @ self.rbf_weights.astype(b.dtype)
         return d
 

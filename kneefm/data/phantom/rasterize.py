@@ -29,8 +29,8 @@ from kneefm.structures import DEFAULT_LABELS
 
 from .anatomy import COMPARTMENTS, KneeAnatomy, femoral_cartilage_region, tibial_cartilage_region
 from .deformation import SubjectDeformation
+from .voxel_ops import bounding_box, crop_box, cube_dilate
 
-_CUBE = np.ones((3, 3, 3), bool)
 _FACES = ndimage.generate_binary_structure(3, 1)
 
 
@@ -61,42 +61,79 @@ def upsample(coarse: np.ndarray, mats: list[np.ndarray]) -> np.ndarray:
 
 
 def gather_trilinear(coarse: np.ndarray, idx: np.ndarray, factor: int) -> np.ndarray:
-    """Trilinear interpolation of ``coarse (c0, c1, c2, d)`` at fine voxel indices ``idx (m, 3)``."""
+    """Trilinear interpolation of ``coarse (c0, c1, c2, d)`` at fine voxel indices ``idx (m, 3)``.
+
+    ``u = idx / factor``, ``i0 = floor(u)``, ``f = u - i0`` (float32); the result is
+    ``sum_{corner k in {0,1}^3, in np.ndindex order} w_k coarse[i0 + k]`` with
+    ``w_k = (w_0 w_1) w_2``, ``w_a = f_a`` if ``k_a`` else ``1 - f_a``, accumulated from 0 in that
+    order (the order and grouping of every float operation is fixed: the phantom depends on it bit
+    for bit). The corners are gathered by flat index into ``coarse`` viewed as ``(c0 c1 c2, d)``.
+    """
     u = idx / factor
     i0 = np.floor(u).astype(np.int64)
     fr = (u - i0).astype(np.float32)
+    c0, c1, c2 = coarse.shape[:3]
+    flat = coarse.reshape(c0 * c1 * c2, -1)
+    base = (i0[:, 0] * c1 + i0[:, 1]) * c2 + i0[:, 2]
+    weights = []
+    for a in range(3):
+        f = np.ascontiguousarray(fr[:, a])
+        weights.append((1.0 - f, f))          # weight of corner 0 / corner 1 along axis a
     out = 0.0
-    for corner in np.ndindex(2, 2, 2):
-        w = np.ones(len(idx), np.float32)
-        for a in range(3):
-            w = w * (fr[:, a] if corner[a] else 1.0 - fr[:, a])
-        out = out + w[:, None] * coarse[i0[:, 0] + corner[0], i0[:, 1] + corner[1], i0[:, 2] + corner[2]]
+    for k0 in (0, 1):
+        for k1 in (0, 1):
+            w01 = weights[0][k0] * weights[1][k1]
+            for k2 in (0, 1):
+                w = w01 * weights[2][k2]
+                out = out + w[:, None] * np.take(flat, base + ((k0 * c1 + k1) * c2 + k2), axis=0)
     return out
 
 
-def largest_component(mask: np.ndarray) -> np.ndarray:
-    """Largest 6-connected (face-connected) component of a boolean mask, inside its bounding box."""
-    if not mask.any():
-        return mask
-    box = ndimage.find_objects(mask.astype(np.uint8))[0]
-    lab, n = ndimage.label(mask[box], structure=_FACES)
+def largest_component_in_box(mask: np.ndarray):
+    """``(box, kept)``: the bounding box of ``mask`` (three slices; ``None`` if empty) and its
+    largest 6-connected (face-connected) component as a boolean array of the box's shape (every
+    voxel of ``mask`` lies in its bounding box, so nothing outside it is kept)."""
+    box = bounding_box(mask)
+    if box is None:
+        return None, None
+    sub = mask[box]
+    lab, n = ndimage.label(sub, structure=_FACES)
     if n <= 1:
-        return mask
+        return box, sub
     sizes = np.bincount(lab.ravel())
     sizes[0] = 0
+    return box, lab == sizes.argmax()
+
+
+def largest_component(mask: np.ndarray) -> np.ndarray:
+    """Largest 6-connected (face-connected) component of a boolean mask (full-grid mask)."""
+    box, kept = largest_component_in_box(mask)
+    if box is None:
+        return mask
     out = np.zeros_like(mask)
-    out[box] = lab == sizes.argmax()
+    out[box] = kept
     return out
 
 
 def dilate(mask: np.ndarray, iterations: int = 1) -> np.ndarray:
     """26-neighbourhood binary dilation, computed in the mask's bounding box padded by ``iterations``."""
     out = np.zeros_like(mask)
-    if not mask.any():
+    box = crop_box(mask, iterations)
+    if box is None:
         return out
-    box = ndimage.find_objects(mask.astype(np.uint8))[0]
-    box = tuple(slice(max(s.start - iterations, 0), min(s.stop + iterations, n)) for s, n in zip(box, mask.shape))
-    out[box] = ndimage.binary_dilation(mask[box], _CUBE, iterations=iterations)
+    # exact: a voxel farther than ``iterations`` from the box is farther than that from every mask
+    # voxel (Chebyshev distance), so it stays False; the box is clipped only at the grid's faces,
+    # where the full-grid dilation also sees False outside
+    out[box] = cube_dilate(mask[box], iterations)
+    return out
+
+
+def nearest_upsample(coarse: np.ndarray, shape, factor: int) -> np.ndarray:
+    """Fine array ``(n0, n1, n2)`` with ``fine[i] = coarse[i // factor]`` (per axis), by ``repeat``
+    (``coarse`` of shape ``(c0, c1, c2)``, ``c_a * factor >= n_a``)."""
+    out = coarse
+    for axis, n in enumerate(shape):
+        out = np.repeat(out, factor, axis=axis)[(slice(None),) * axis + (slice(0, n),)]
     return out
 
 
@@ -122,9 +159,8 @@ def rasterize_subject(anatomy: KneeAnatomy, deformation: SubjectDeformation, aff
         shell = (f_up > -band_mm) & (f_up < t_max + band_mm)
         cand = {}
         for cart in cart_of[bone]:
-            reg_c = ndimage.binary_dilation((regions[cart] > 0).reshape(cshape), _CUBE)
-            ii = [np.arange(n) // coarse_factor for n in shape]
-            cand[cart] = shell & reg_c[np.ix_(*ii)]
+            reg_c = cube_dilate((regions[cart] > 0).reshape(cshape))
+            cand[cart] = shell & nearest_upsample(reg_c, shape, coarse_factor)
         evaluate = near.copy()
         for c in cand.values():
             evaluate |= c
@@ -160,5 +196,7 @@ def rasterize_subject(anatomy: KneeAnatomy, deformation: SubjectDeformation, aff
             sl = [slice(None)] * 3
             sl[a] = [0, shape[a] - 1]
             m[tuple(sl)] = False
-        labels[largest_component(m)] = DEFAULT_LABELS[name]
+        box, kept = largest_component_in_box(m)
+        if box is not None:
+            labels[box][kept] = DEFAULT_LABELS[name]
     return labels
