@@ -29,10 +29,10 @@ predict:
   # one tibial-cartilage label to split into TCM / TCL (e.g. 4 for OAI-ZIB; null: the run's
   # data.split_tibial_cartilage); written back as that one label in every output label map
   split_tibial_cartilage: null
-  # the inputs' knee side (right | left), unless knee_sides (a CSV of id,side rows, id = file name
-  # without suffix) names it; an input of the other side than the model's knees is mirrored onto
-  # them (reflection of world x) and its outputs are reflected back into its own frame
-  knee_side: right
+  # the inputs' knee side (right | left; null: the run's data.knee_side), unless knee_sides (a CSV
+  # of id,side rows, id = file name without suffix) names it; an input of the other side than the
+  # model's knees is mirrored onto them (reflection of world x), its outputs reflected back
+  knee_side: null
   knee_sides: null
   # iterations of the pose + shape fit
   max_iter: 50

@@ -203,8 +203,14 @@ class MemorySampler:
         return max(values) if values else None
 
     def peaks_between(self, start: float, end: float) -> tuple[float | None, float | None]:
-        """Peak RSS and PSS (MB) of the samples taken in ``[start, end]``."""
+        """Peak RSS and PSS (MB) of the samples taken in ``[start, end]``; a stage shorter than the
+        sampling interval gets the larger of the two samples that bracket it (``None`` outside the
+        sampled time)."""
         inside = [s for s in self.samples if start <= s[0] <= end]
+        if not inside:
+            before = [s for s in self.samples if s[0] < start][-1:]
+            after = [s for s in self.samples if s[0] > end][:1]
+            inside = before + after if before and after else []     # outside the sampled time: unknown
         if not inside:
             return None, None
         pss = [s[2] for s in inside if s[2] is not None]

@@ -129,6 +129,8 @@ def test_memory_sampler_sees_a_child_process_allocating():
     start, end = memory.samples[0][0], memory.samples[-1][0]
     assert memory.peaks_between(start, end)[0] == memory.peak_rss_mb
     assert memory.peaks_between(end + 10, end + 20) == (None, None)
+    a, b = memory.samples[1][0], memory.samples[2][0]       # a stage between two samples: the larger of them
+    assert memory.peaks_between(a + 1e-4, b - 1e-4)[0] == max(memory.samples[1][1], memory.samples[2][1])
 
 
 TINY_RUN = ["data.spacing=[1.2,1.2,1.2]", "shape.target_faces=1500", "shape.k=20", "callbacks.ssm=null"]

@@ -15,7 +15,8 @@ autoseg_errors: under
 root: ${paths.data_dir}/phantom_n${data.n_subjects}_seed${data.seed}
 labels: {FB: 1, FC: 2, TB: 3, TCM: 4, TCL: 5}
 split_tibial_cartilage: null
-knee_side: right
+# the phantom's knees are left knees in RAS (their lateral side has the larger x; kneefm/data/phantom/anatomy.py)
+knee_side: left
 max_subjects: null
 # a label value in a map but not in labels: error | warn (once per file) | ignore
 unknown_labels: warn

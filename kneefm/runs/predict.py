@@ -91,10 +91,11 @@ def label_values(cfg: DictConfig, record: DictConfig, model: ShapeModel, split_l
     return {s: labels[s] for s in model.structures if s in labels}
 
 
-def input_sides(cfg: DictConfig, files: list[Path]) -> dict[Path, str]:
+def input_sides(cfg: DictConfig, files: list[Path], record: DictConfig) -> dict[Path, str]:
     """Each input's knee side: ``predict.knee_sides`` (a CSV of ``id,side``, id = the file name
-    without its suffix), else ``predict.knee_side``."""
-    default = parse_side(cfg.predict.get("knee_side") or "right")
+    without its suffix), else ``predict.knee_side``, else the run's ``data.knee_side`` (inputs like
+    the run's own subjects), else right."""
+    default = parse_side(cfg.predict.get("knee_side") or record.data.get("knee_side") or "right")
     csv_path = cfg.predict.get("knee_sides")
     listed = read_sides_csv(csv_path) if csv_path else {}
     return {f: listed.get(strip_suffix(f), default) for f in files}
@@ -244,7 +245,7 @@ def predict(cfg: DictConfig) -> None:
     model_values = label_values(cfg, record, model, split_label)
     s = _settings(cfg, run_cfg)
     files = input_files(cfg.input)
-    sides, target_side = input_sides(cfg, files), model_side(record.data)
+    sides, target_side = input_sides(cfg, files, record), model_side(record.data)
     output_dir = check_writable_dir(cfg.paths.output_dir, "output directory (paths.output_dir)")
     job = regularise_subject if task == "regularise" else complete_subject
     log.info("%s of %d label map(s) with %s of %s (labels %s, split tibial label %s, model side %s, "

@@ -133,8 +133,10 @@ def test_checkpoint_reloads_any_extractor_from_the_file_alone(toy_problem, tmp_p
     with torch.no_grad():
         batch = collate_pairs([train.item(0, epoch=5)])
         out_a, out_b = module(batch), back(batch)
-    for key in ("C", "A", "B", "P"):   # same weights; GCN's scatter sums are not bit-reproducible
-        torch.testing.assert_close(out_a[key], out_b[key], rtol=1e-4, atol=1e-5)
+    # same weights (checked bit for bit above); the outputs agree to float32 rounding, which GCN's
+    # scatter sums and BLAS's thread-dependent summation order (P is a softmax of them) amplify
+    for key in ("C", "A", "B", "P"):
+        torch.testing.assert_close(out_a[key], out_b[key], rtol=1e-3, atol=1e-4)
     C = back.functional_map(prepared[0].shape, prepared[1].shape, prepared[0].descriptor, prepared[1].descriptor)
     np.testing.assert_allclose(C, module.functional_map(prepared[0].shape, prepared[1].shape,
                                                         prepared[0].descriptor, prepared[1].descriptor), atol=1e-5)

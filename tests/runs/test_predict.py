@@ -83,34 +83,36 @@ def test_regularise_and_complete_a_new_subject(trained):
     assert (completed == 4).sum() > 0 and np.array_equal(completed[labels != 0], labels[labels != 0])
 
 
-def test_a_left_knee_with_one_tibial_label_is_mirrored_split_and_written_back_in_its_own_terms(trained):
-    """A left knee (the right knee's label map reflected in world x) whose plates share one label:
-    mirrored onto the model's right knees, split, fitted as well as the right knee, and every output
-    in the left knee's frame and label convention."""
+def test_a_knee_of_the_other_side_with_one_tibial_label_is_mirrored_split_and_written_back(trained):
+    """The phantom's knees are left knees (RAS: lateral plate at the larger x). A right knee (a
+    phantom label map reflected in world x) whose plates share one label is mirrored onto the
+    model's left knees, split, fitted exactly as the left knee it mirrors, and every output is in
+    the right knee's frame and label convention."""
     from kneefm.data.sides import mirror_affine
     from kneefm.export.ply import read_ply
 
     tmp, run_dir, data = trained
     lm = read_label_map(sorted((data / "images").glob("*.nii.gz"))[2])
     labels = np.where(np.isin(lm.labels, (4, 5)), 9, lm.labels)              # TCM, TCL -> one label 9
-    write_label_map(tmp / "sides" / "right.nii.gz", labels, lm.affine)
-    left = write_label_map(tmp / "sides" / "left.nii.gz", labels, mirror_affine(lm.affine))
+    write_label_map(tmp / "sides" / "left.nii.gz", labels, lm.affine)
+    right = write_label_map(tmp / "sides" / "right.nii.gz", labels, mirror_affine(lm.affine))
     (tmp / "sides.csv").write_text("id,side\nleft,left\nright,right\n")
     logs = tmp / "logs_sides"
-    proc = _run("predict.py", f"run={run_dir}", f"input={left.parent}", "task=regularise", f"paths.log_dir={logs}",
+    proc = _run("predict.py", f"run={run_dir}", f"input={right.parent}", "task=regularise", f"paths.log_dir={logs}",
                 f"predict.knee_sides={tmp / 'sides.csv'}", "predict.split_tibial_cartilage=9")
     assert proc.returncode == 0, proc.stderr[-3000:]
     outs = {p.name: p for p in _subject_dirs(logs)}
     reports = {k: json.loads((p / "report.json").read_text()) for k, p in outs.items()}
-    assert reports["left"]["mirrored"] and not reports["right"]["mirrored"]
-    for name in ("FB", "TCM", "TCL"):      # the mirrored, split left knee fits as the right knee does
+    assert reports["right"]["mirrored"] and not reports["left"]["mirrored"]
+    for name in ("FB", "TCM", "TCL"):      # the mirrored, split right knee fits as the left knee does
         dl, dr = (reports[k]["scores"][name]["model_fit"]["dice"] for k in ("left", "right"))
         assert abs(dl - dr) < 0.02, (name, dl, dr)
-        assert reports["left"]["scores"][name]["regularised"]["dice"] > 0.5, name
-    fit_left, _ = read_ply(outs["left"] / "fit_FB.ply")      # in the left knee's world frame: x reflected
-    fit_right, _ = read_ply(outs["right"] / "fit_FB.ply")
-    np.testing.assert_allclose(fit_left.mean(0), fit_right.mean(0) * [-1, 1, 1], atol=1.0)
-    written = read_label_map(outs["left"] / "regularised.nii.gz")
+        assert reports["right"]["scores"][name]["regularised"]["dice"] > 0.5, name
+    assert reports["right"]["fit_mean_distance_mm"] < 3.0       # the plates were split the right way round
+    fit_right, _ = read_ply(outs["right"] / "fit_FB.ply")      # in the right knee's world frame: x reflected
+    fit_left, _ = read_ply(outs["left"] / "fit_FB.ply")
+    np.testing.assert_allclose(fit_right.mean(0), fit_left.mean(0) * [-1, 1, 1], atol=1.0)
+    written = read_label_map(outs["right"] / "regularised.nii.gz")
     assert np.allclose(written.affine, mirror_affine(lm.affine))
     assert set(np.unique(written.labels)) <= {0, 1, 2, 3, 9} and (written.labels == 9).sum() > 0
 

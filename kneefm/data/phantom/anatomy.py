@@ -1,8 +1,10 @@
 """Canonical (template) knee anatomy as implicit functions, with optional OA-like pathology.
 
-Canonical frame (mm), right knee, RAS-like: ``x`` medial-lateral (``+x`` lateral, so the
-medial compartment is ``x < 0``), ``y`` anterior-posterior (``+y`` anterior), ``z``
-superior-inferior (``+z`` superior, towards the hip). The origin is the centre of the joint
+Canonical frame (mm): ``x`` medial-lateral (``+x`` lateral, so the medial compartment is
+``x < 0``), ``y`` anterior-posterior (``+y`` anterior), ``z`` superior-inferior (``+z`` superior,
+towards the hip). In RAS world coordinates (``+x`` towards the patient's left) lateral is ``+x``
+only for a *left* knee, so the phantom's knees are left knees (``conf/data/phantom.yaml``:
+``knee_side: left``; a right knee's medial plate has the larger x, :mod:`kneefm.data.sides`). The origin is the centre of the joint
 space, midway between the distal femur and the tibial plateau.
 
 Bones (approximate signed distances, negative inside; see :mod:`.implicit`):

@@ -255,7 +255,7 @@ def generate_phantom(root: str | os.PathLike, config: PhantomConfig | None = Non
                 for s, t, k in zip(ids, plan.test, plan.pathology)}
     meta = {PHANTOM_MARKER: True, "version": PHANTOM_VERSION, "config": config.generation_settings(),
             "shape": list(config.shape), "affine": config.affine.tolist(),
-            "axes": "x medial-lateral (+lateral), y anterior (+), z superior (+), right knee, mm",
+            "axes": "x medial-lateral (+lateral), y anterior (+), z superior (+), mm: a left knee in RAS",
             "subjects": subjects}
     atomic_write_text(meta_path, json.dumps(meta, indent=1))
     return root
