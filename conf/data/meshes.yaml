@@ -9,3 +9,5 @@ defaults:
 kind: meshes
 labels: null              # not used: one file per structure
 voxel_mm: 0.5             # grid of the rasterised meshes (template features, Dice of reconstructions)
+# plausibility (folder.yaml): volume_mm3 bounds the volume each closed mesh encloses, e.g.
+# 'data.plausibility.volume_mm3.FB=[2000,1500000]'; min_extent_voxels applies to the rasterised meshes only

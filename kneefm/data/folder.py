@@ -9,8 +9,9 @@ so phantom and real data go through this one reader.
 Input checks here (the file-level ones are in :mod:`kneefm.data.io`): the split (an id in both
 lists is an error, listed ids without a file are a warning); label values outside the label
 mapping (``unknown_labels``); every structure mask kneefm meshes is checked for a plausible extent
-and volume (:mod:`kneefm.data.plausibility`); :meth:`LabelMapFolder.check_structures` runs the label
-checks on every subject up front and reports all problems at once.
+and volume (:mod:`kneefm.data.plausibility`; the bounds: ``plausibility``, ``data.plausibility``);
+:meth:`LabelMapFolder.check_structures` runs the label checks on every subject up front and reports
+all problems at once.
 
 Knee sides (:mod:`kneefm.data.sides`): every subject has one (``knee_sides``, else the dataset's
 own record, else ``knee_side``); with ``mirror_left`` a left knee's label map is mirrored onto a
@@ -32,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from kneefm.data.io import LABEL_MAP_SUFFIXES, LabelMap, list_preview, read_label_map, strip_suffix
-from kneefm.data.plausibility import check_structure_mask, label_statistics, structure_problem, voxel_volume_mm3
+from kneefm.data.plausibility import (Plausibility, check_structure_mask, label_statistics, structure_problem,
+                                      voxel_volume_mm3)
 from kneefm.data.sides import KneeLabelMap, mirror_affine, resolve_sides
 from kneefm.errors import KneeFMError
 from kneefm.parallel import parallel_map
@@ -122,6 +124,11 @@ class LabelMapFolder:
     kneefm does not model (patella, menisci) and harmless, but it can also mean that ``labels``
     does not match the dataset's protocol, so by default each file with one is logged once
     (``warn``); ``error`` refuses the file.
+
+    ``plausibility``: the bounds of the extent and volume checks
+    (:class:`~kneefm.data.plausibility.Plausibility`, or a ``data.plausibility`` mapping such as
+    ``{"volume_mm3": {"TCM": [50, 20000]}}``; ``None``: the defaults). Read in ``__post_init__``,
+    where a bad value is an error naming the setting; afterwards always a ``Plausibility``.
     """
 
     root: str
@@ -134,6 +141,7 @@ class LabelMapFolder:
     unknown_labels: str = "warn"
     knee_sides: dict[str, str] = field(default_factory=dict)
     mirror_left: bool = False
+    plausibility: Plausibility | dict | None = None
     # files whose label values were checked against ``unknown_labels`` (and warned about, if so):
     # each is checked once, also in worker processes that receive a copy of the dataset
     _values_checked: set[str] = field(default_factory=set, init=False, repr=False, compare=False)
@@ -143,6 +151,7 @@ class LabelMapFolder:
         if self.unknown_labels not in UNKNOWN_LABEL_POLICIES:
             raise KneeFMError(f"unknown_labels must be one of {UNKNOWN_LABEL_POLICIES}, got {self.unknown_labels!r}",
                               path=self.root)
+        self.plausibility = Plausibility.from_config(self.plausibility)
         unknown = [s for s in self.labels if s not in STRUCTURES]
         if unknown:
             raise KneeFMError(f"label mapping names unknown structures {unknown}; known: {STRUCTURES}",
@@ -156,6 +165,7 @@ class LabelMapFolder:
         auto_files = {strip_suffix(p): str(p) for p in autoseg.iterdir()} if autoseg.is_dir() else {}
         self.subjects = [Subject(i, str(p), split[i], auto_files.get(i)) for i, p in zip(ids, files)]
         self.sides = resolve_sides(ids, self.knee_side, self._sides_record(), self.knee_sides, where=self.root)
+        self.plausibility.log_changes(self.root)
         if not self.mirror_left and len(set(self.sides.values())) > 1:
             log.warning("%s holds %d left and %d right knees and data.mirror_left=false: a correspondence between a "
                         "left and a right knee maps medial onto lateral; set data.mirror_left=true", self.root,
@@ -317,7 +327,7 @@ class LabelMapFolder:
 
     def structure_mask(self, label_map: LabelMap, structure: str) -> np.ndarray:
         """Binary mask of one structure in a label map (splitting tibial cartilage if configured),
-        checked for a plausible extent and volume (:mod:`kneefm.data.plausibility`)."""
+        checked for a plausible extent and volume (:mod:`kneefm.data.plausibility`, bounds: ``plausibility``)."""
         label = self._label_of(structure)
         if label is None:
             raise KneeFMError(f"no label value configured for this structure ({self._mapping_text()})",
@@ -330,7 +340,7 @@ class LabelMapFolder:
             if not mask.any():
                 raise KneeFMError(_absent_label_problem(label, np.unique(label_map.labels)),
                                   path=label_map.path, structure=structure)
-        check_structure_mask(mask, label_map.affine, structure, path=label_map.path)
+        check_structure_mask(mask, label_map.affine, structure, path=label_map.path, plausibility=self.plausibility)
         return mask
 
     # -- the up-front check -----------------------------------------------------------------
@@ -378,7 +388,7 @@ class LabelMapFolder:
             elif self._is_split(structure):
                 problem = None
             else:
-                problem = structure_problem(structure, *scan.stats[label], scan.voxel_mm3)
+                problem = structure_problem(structure, *scan.stats[label], scan.voxel_mm3, self.plausibility)
             if problem is not None:
                 problems.append(str(KneeFMError(problem, path=sub.path, subject=sub.id, structure=structure)))
         problem = self._unknown_label_problem(sub.path, scan.stats) if self._values_to_check(sub.path) else None

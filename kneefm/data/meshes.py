@@ -32,8 +32,9 @@ up-front check warns about. There are no automatic segmentations.
 
 **Up-front check** (:meth:`MeshFolder.check_structures`): every requested structure of every
 subject has a file that reads as triangles whose enclosed volume lies in the structure's
-plausible range (:data:`kneefm.data.plausibility.VOLUME_BOUNDS_MM3`: catches metres or
-centimetres for millimetres and a mesh in the wrong folder); all problems in one error.
+plausible range (:data:`kneefm.data.plausibility.VOLUME_BOUNDS_MM3`, or the dataset's
+``plausibility``, ``data.plausibility.volume_mm3``: catches metres or centimetres for millimetres
+and a mesh in the wrong folder); all problems in one error.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ import numpy as np
 from kneefm.data.folder import LabelMapFolder
 from kneefm.data.label_names import TIBIAL_CARTILAGE, structure_of_name
 from kneefm.data.mesh_io import MESH_SUFFIXES, boundary_edge_count, read_mesh
-from kneefm.data.plausibility import VOLUME_BOUNDS_MM3
+from kneefm.data.plausibility import DEFAULT_PLAUSIBILITY, Plausibility, _mm3, volume_hint
 from kneefm.data.sides import KneeLabelMap, mirror_mesh
 from kneefm.errors import KneeFMError
 from kneefm.parallel import parallel_map
@@ -117,23 +118,28 @@ def find_meshes(root: str | Path) -> dict[str, dict[str, Path]]:
     return {sid: {s: files[s] for s in STRUCTURES if s in files} for sid, files in sorted(subjects.items())}
 
 
-def mesh_problem(path: str, structure: str) -> tuple[str | None, bool]:
+def mesh_problem(path: str, structure: str,
+                 plausibility: Plausibility = DEFAULT_PLAUSIBILITY) -> tuple[str | None, bool]:
     """Why a structure's mesh file is unusable (or ``None``), and whether it is open (a worker
-    function: returns, never raises)."""
+    function: returns, never raises). The enclosed volume is checked against the structure's range
+    of ``plausibility`` (default: the module's bounds; none where its volume check is off)."""
     try:
         verts, faces = read_mesh(path)
     except KneeFMError as exc:
         return str(exc), False
     if boundary_edge_count(faces):
         return None, True  # an open surface encloses no volume to check
+    bounds = plausibility.volume_mm3[structure]
+    if bounds is None:
+        return None, False
     from kneefm.geometry.mesh_ops import signed_volume
 
     volume = abs(signed_volume(verts, faces))
-    low, high = VOLUME_BOUNDS_MM3[structure]
+    low, high = bounds
     if not low <= volume <= high:
         return (f"{path}, structure {structure}: the mesh encloses {volume:,.4g} mm^3, outside the plausible range "
-                f"{low:,.0f} - {high:,.0f} mm^3 for the {STRUCTURE_NAMES[structure]}: are the coordinates in "
-                "millimetres, and is the mesh in the right folder?"), False
+                f"{_mm3(low)} - {_mm3(high)} mm^3 for the {STRUCTURE_NAMES[structure]}: are the coordinates in "
+                "millimetres, and is the mesh in the right folder?" + volume_hint(structure)), False
     return None, False
 
 
@@ -224,7 +230,8 @@ class MeshFolder(LabelMapFolder):
                 else:
                     problems.append(str(KneeFMError(f"no {s} mesh (meshes: {', '.join(self.meshes[sub.id])})",
                                                     path=self.root, subject=sub.id, structure=s)))
-        results = parallel_map(mesh_problem, ((str(self.meshes[i][s]), s) for i, s in jobs), n_jobs)
+        results = parallel_map(mesh_problem, ((str(self.meshes[i][s]), s, self.plausibility) for i, s in jobs),
+                               n_jobs)
         open_files = []
         for (sid, s), (problem, is_open) in zip(jobs, progress(results, "checking meshes", total=len(jobs))):
             if problem is not None:

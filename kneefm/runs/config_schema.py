@@ -8,8 +8,8 @@ Two layers, both raising :class:`KneeFMError` naming the key, the value and what
   in Hydra's ConfigStore would have to be registered again in every launcher's worker process);
 - choices and ranges of every option that has them: one table per part of the config
   (:data:`SSM_OPTIONS`, :data:`RUN_OPTIONS`), key -> rule (:class:`OneOf`, :class:`Number`,
-  :class:`NonEmpty`). A key is a dotted path; ``*`` stands for every item of a list or mapping
-  (``models.*.method``). Keys absent from the config (a method without that parameter, a data
+  :class:`NonEmpty`, :class:`Checked`). A key is a dotted path; ``*`` stands for every item of a
+  list or mapping (``models.*.method``). Keys absent from the config (a method without that parameter, a data
   kind without that key) are not checked. ``ssm.variance=2`` gives
   ``ssm.variance=2 is out of range: expected a number in (0, 1]``.
 
@@ -204,6 +204,24 @@ class Workers:
         return "a worker count >= 1, or -1 for one per core (-2: all but one, ...)"
 
 
+@dataclass(frozen=True)
+class Checked:
+    """A value checked by the code that consumes it: ``module.problem`` (value -> why it is
+    wrong, or ``None``) and ``module.expected`` (the text of what is allowed), imported only when
+    the key is checked (as :func:`_registry`), so that the rule and the reader's own check of the
+    value (e.g. :meth:`kneefm.data.plausibility.Plausibility.from_config`) cannot disagree."""
+
+    module: str
+    problem_name: str
+    expected_name: str
+
+    def problem(self, value) -> str | None:
+        return getattr(importlib.import_module(self.module), self.problem_name)(value)
+
+    def expected(self) -> str:
+        return getattr(importlib.import_module(self.module), self.expected_name)
+
+
 FLAG = OneOf((True, False))
 FRACTION = Number(0, 1)                                   # [0, 1]
 PART = Number(0, 1, open_low=True)                        # (0, 1]
@@ -265,6 +283,13 @@ RUN_OPTIONS: dict[str, Any] = {
     "data.mirror_left": FLAG,
     "data.voxel_mm": POSITIVE,
     "data.unknown_labels": OneOf(_registry("kneefm.data.folder", "UNKNOWN_LABEL_POLICIES")),
+    # data.plausibility (kneefm.data.plausibility.Plausibility.from_config): the node's keys, then its values
+    "data.plausibility": Checked("kneefm.data.plausibility", "spec_problem", "SPEC_EXPECTED"),
+    "data.plausibility.volume_mm3": Checked("kneefm.data.plausibility", "volumes_problem", "VOLUMES_EXPECTED"),
+    "data.plausibility.volume_mm3.*": Checked("kneefm.data.plausibility", "volume_range_problem",
+                                              "VOLUME_RANGE_EXPECTED"),
+    "data.plausibility.min_extent_voxels": Checked("kneefm.data.plausibility", "min_extent_problem",
+                                                   "MIN_EXTENT_EXPECTED"),
     "data.labels.*": COUNT,                                 # 0 is the background
     "data.test_fraction": SHARE,
     "data.seed": INTEGER,

@@ -12,6 +12,13 @@ from kneefm.errors import KneeFMError
 log = logging.getLogger(__name__)
 
 
+def _plain(value):
+    """A config node as plain Python (a ``DictConfig`` / ``ListConfig`` resolved; anything else as it is)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(value, resolve=True) if OmegaConf.is_config(value) else value
+
+
 def _options(data_cfg: Mapping[str, Any], kind: str) -> dict[str, Any]:
     """The reader's keyword arguments from the ``data`` config (keys a layout does not use are left out,
     and ``labels`` / ``split_tibial_cartilage`` only where set, so that a layout keeps its own)."""
@@ -23,7 +30,7 @@ def _options(data_cfg: Mapping[str, Any], kind: str) -> dict[str, Any]:
         knee_side=str(data_cfg.get("knee_side", "right")), max_subjects=data_cfg.get("max_subjects"),
         unknown_labels=str(data_cfg.get("unknown_labels", "warn")),
         knee_sides=read_sides_csv(sides_csv) if sides_csv else {},
-        mirror_left=bool(data_cfg.get("mirror_left", False)))
+        mirror_left=bool(data_cfg.get("mirror_left", False)), plausibility=_plain(data_cfg.get("plausibility")))
     if kind == "meshes":
         from kneefm.evaluation.voxelize import voxelize_structures
 
@@ -48,7 +55,10 @@ def build_dataset(data_cfg: Mapping[str, Any], n_jobs: int = 1) -> LabelMapFolde
     value outside ``data.labels`` does (:class:`~kneefm.data.folder.LabelMapFolder`); a run record
     written before the option existed reads as ``warn``. ``data.labels`` / ``data.split_tibial_cartilage``
     null: the layout's own (``dataset.json``'s names, the release's protocol). ``data.knee_sides``: a
-    CSV of ``id,side``; ``data.mirror_left``: mirror left knees onto right ones (:mod:`kneefm.data.sides`)."""
+    CSV of ``id,side``; ``data.mirror_left``: mirror left knees onto right ones (:mod:`kneefm.data.sides`).
+    ``data.plausibility`` (``{volume_mm3: {S: [lo, hi] | null | false}, min_extent_voxels: n | null}``):
+    the bounds of the structure checks (:class:`~kneefm.data.plausibility.Plausibility`), for every
+    layout and the phantom; absent (a run record from before the option) or null: the defaults."""
     from kneefm.data.layouts import KINDS, LAYOUTS, detect_layout
 
     kind = data_cfg.get("kind", "folder")
