@@ -178,8 +178,7 @@ def _v0(**kw):
 
 
 def _kneefm(**kw):
-    return lambda t, s: kicp.rigid_icp(t.verts, s.verts, s.normals, source_weights=t.vertex_areas,
-                                       target_weights=s.vertex_areas, **kw).transform
+    return lambda t, s: kicp.shape_icp(t, s, **kw).transform
 
 
 #: name -> (description, f(template Shape, subject Shape) -> 4×4 template -> subject)
@@ -194,7 +193,9 @@ METHODS = {
     "v0-sub": ("v0, coarse levels on all points (no subsample)", _v0(n_coarse=10 ** 9)),
     "v0-all": ("v0 with all five removed (= plain, but 30 fixed iterations, coarse on a subsample)",
                _v0(candidates="identity", max_rotation_deg=None, method="point_to_point", levels_mm=(10.0, 3.0))),
-    "kneefm": ("kneefm rigid_icp now (icp_pointmap defaults)", _kneefm()),
+    "kneefm": ("kneefm rigid_icp now (icp_pointmap defaults: started from the two knees' alignment)", _kneefm()),
+    "kneefm-scanner": ("kneefm, align_frame='scanner' (started from the identity: the scanner frame)",
+                       _kneefm(align_frame="scanner")),
     "kneefm-rowfps": ("kneefm, the former row-wise farthest-point sampling (same samples; timing before)",
                       _kneefm_rowfps()),
     "kneefm-start500": ("kneefm, n_start=None (principal-axes starts on all 500 sample points, as before)",
@@ -242,13 +243,14 @@ def random_motion(rng, max_deg: float, max_mm: float, center) -> np.ndarray:
 
 
 def moved_copy(shape, M: np.ndarray, perm: np.ndarray):
-    """``shape`` rigidly moved by ``M`` with vertex ``i`` relabelled ``perm[i]``."""
+    """``shape`` rigidly moved by ``M`` with vertex ``i`` relabelled ``perm[i]`` (its knee anchor moved too)."""
     def relabel(a):
         out = np.empty_like(a)
         out[perm] = a
         return out
 
     return dataclasses.replace(shape, verts=relabel(kicp._apply(M, shape.verts)),
+                               anchor=None if shape.anchor is None else kicp._apply(M, shape.anchor),
                                normals=relabel(shape.normals @ M[:3, :3].T), faces=perm[shape.faces],
                                vertex_areas=relabel(shape.vertex_areas), evecs=relabel(shape.evecs))
 

@@ -4,3 +4,4 @@ params:
   k: ${shape.k}
   alpha: 1.0e-3
   refine: icp       # icp | zoomout | none
+  align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

@@ -6,3 +6,4 @@ name: fmnet
 params:
   k: ${shape.k}
   refine: icp
+  align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

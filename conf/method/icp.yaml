@@ -1,4 +1,5 @@
-# Rigid ICP (Open3D): the plain centroid-aligned point-to-point ICP (10 then 3 mm) as start 0;
+# Rigid ICP (Open3D): the plain centroid-aligned point-to-point ICP (10 then 3 mm) from the knees' alignment as start 0;
 # principal-axes starts replace it only on a clearly better symmetric score; then nearest vertices.
 name: icp
-params: {}
+params:
+  align_frame: knee # knee | scanner: the rotation the ICP starts from (README "Correspondences and the scan's pose")

@@ -1,4 +1,4 @@
-"""Rigid ICP (Open3D) that is never worse than the plain one, and the nearest-vertex point map it induces.
+"""Rigid ICP (Open3D): the plain one from the knees' alignment, improved only where clearly better; its nearest-vertex point map.
 
 Direction: the *source* (template) is moved onto the *target* (subject); the returned 4×4
 ``transform`` maps source world-mm coordinates into the target frame, ``x_dst ≈ R x_src + t``, and
@@ -6,7 +6,10 @@ Direction: the *source* (template) is moved onto the *target* (subject); the ret
 
 Design (:func:`rigid_icp`):
 
-1. Start 0 is the plain ICP, exactly: identity rotation, aligned (vertex-mean) centroids,
+1. Start 0 is the plain ICP, exactly, from the start rotation ``R0``: the identity (the scanner
+   frame, ``start_rotation=None``), or, as :func:`shape_icp` and every matcher pass it, the
+   rotation of the two knees' alignment (:mod:`kneefm.correspondence.knee_frame`; "Rotating the
+   scan" below). Then: aligned (vertex-mean) centroids,
    point-to-point, maximum correspondence distance 10 mm then 3 mm, Open3D's defaults (at most
    30 steps per level, relative 1e-6 stops), all source points. Of its level results the one
    with the lowest *symmetric score* is kept: the 3 mm level lets a bone or cartilage shell cut
@@ -23,10 +26,10 @@ Design (:func:`rigid_icp`):
    levels run on the farthest-point sample; the best one runs the last level only when it is
    ahead by the margin already), and (ii) with ``method="point_to_plane"`` a point-to-plane
    last level from the winner.
-4. Orientation prior (``max_rotation_deg``, default 60°): label maps carry their world frame
-   in the affine and knee MRI is acquired in a standard orientation, so an alternative rotating
-   the source by more than that is ruled out (and principal-axes starts beyond 90° are not run);
-   ``max_rotation_deg=None`` for data of arbitrary orientation.
+4. Orientation prior (``max_rotation_deg``, default 60°), measured from ``R0``: once the knees
+   are aligned, a structure needs at most a small turn more, so an alternative rotating the
+   source by more than that beyond ``R0`` is ruled out (and principal-axes starts beyond 90° are
+   not run); ``max_rotation_deg=None`` for shapes of arbitrary relative orientation.
 5. Levels in mm, not in fractions of the structure's radius (``distance_fractions`` still
    offers that): the coarse level has to cover the misalignment left after aligning centroids
    (~10 mm between knee scans, whatever the structure), and the last level has to exceed the
@@ -80,27 +83,39 @@ settled on sliding shapes; with more steps (``max_iter``) and a single basin the
 
 Rotating the scan. Translations of the subject and any relabelling of its vertices leave the
 result exactly where it was (centroids aligned; samples and scores keyed on geometry). A rotation
-does not: the identity start assumes template and subject were scanned in the same orientation,
-and a rotated scan breaks that assumption. Converging fully does not cure it, because the
+did not, while start 0 was the identity: that assumes template and subject were scanned in the
+same orientation, and a rotated scan breaks it. Converging fully does not cure it, because the
 identity and a start 10-20° away settle in different local minima (measured on plate pairs:
-truncated energies 0.216 against 0.141 mm², both fixed points). ``rotation_search_deg`` replaces
-the identity by a rotation-equivariant grid search (:func:`equivariant_grid_start`). Measured with
-``experiments/icp_ablation.py`` (16-subject phantom, template -> 15 subjects; "moved": each
-subject rotated 10-20°, shifted <= 10 mm, relabelled), mean error in mm (FB / TB / FC / TCM / TCL)
-and mean drift of the registered template on the moved copy:
+truncated energies 0.216 against 0.141 mm², both fixed points). Two rotation-equivariant starts
+were tried, measured with ``experiments/icp_ablation.py`` (16-subject phantom, template -> 15
+subjects; "moved": each subject, all its structures, rotated 10-20°, shifted <= 10 mm and
+relabelled), mean error in mm (FB / TB / FC / TCM / TCL), on the phantom as generated and on the
+moved copies, and the mean drift of the registered template on the moved copy:
 
-=================================== ============================== ======== ===========
-start 0                              phantom                        drift    s / pair
-=================================== ============================== ======== ===========
-identity (plain ICP)                 3.59 / 4.28 / 3.46 / 1.54 / 1.32   0.84 mm   0.19
-identity + kneefm (default)          3.31 / 4.03 / 3.33 / 1.52 / 1.32   0.89 mm   0.22
-grid ±30/60/90° (equivariant)        3.38 / 4.32 / 3.29 / 1.93 / 2.38   0.016 mm  0.56
-=================================== ============================== ======== ===========
+=================================== ============================== ============================== ========
+start 0                              phantom                        moved                          drift
+=================================== ============================== ============================== ========
+identity (the plain ICP)             3.59 / 4.28 / 3.46 / 1.54 / 1.32  3.57 / 4.49 / 3.46 / 2.07 / 1.72  0.84 mm
+identity + kneefm (scanner frame)    3.31 / 4.03 / 3.33 / 1.52 / 1.32  3.38 / 4.37 / 3.36 / 2.06 / 1.72  0.89 mm
+grid ±30/60/90° per structure        3.38 / 4.32 / 3.29 / 1.93 / 2.38  (the same)                     0.016 mm
+**knees' alignment** (default)       3.36 / 4.01 / 3.25 / 1.53 / 1.39  3.36 / 4.01 / 3.25 / 1.53 / 1.39  0.000 mm
+=================================== ============================== ============================== ========
 
-The equivariant search is invariant but loses 27 % / 80 % on the tibial plates: their in-plane
-basins score nearly alike, and the scanner frame is what picks the right one. So it stays off by
-default. The way to both (not built yet) is an anatomical frame in place of the scanner's: start
-each cartilage plate from the transform of the bone it lies on, whose alignment is well posed.
+The grid search (``rotation_search_deg``, :func:`equivariant_grid_start`; kept as an option for
+shapes without anchors) picks each structure's start by its symmetric score, and a tibial plate's
+in-plane rotations score nearly alike: it lost 27 % / 80 % on TCM / TCL. The knees' alignment
+picks the start from the femur and tibia together, which a wrong turn does not fit (0.7-6.3° from
+the true knee rotation of those 15 subjects, mean 2.6°; the identity was 4.8-15.5° from it), and
+it is the same on the moved copies to 0.000 mm. Against the scanner frame it is within 1.5 % on
+FB / TB / TCM, 2.4 % better on FC and 5 % worse on TCL (1.39 against 1.32 mm) on scans that share
+the template's orientation, as the phantom's do, and better on every structure once they do not
+(TCM 1.53 against 2.06, TCL 1.39 against 1.72). The price of the invariance: start 0 is no longer
+the plain ICP, so the plain ICP's symmetric score was lower in 17 of 75 phantom pairs (0 with the
+scanner frame), and TCL's mean error is 5 % above the plain ICP's on the unmoved phantom, while
+every other structure's is below it (TCM by 1 %, the others by 6 %). ``align_frame="scanner"`` (``method.params.align_frame``)
+restores the former behaviour, with the "never worse than the plain ICP" guarantee, for data known
+to be scanned alike. The knees' alignment costs ~15-20 ms per pair (memoised per pair, shared by
+the structures of a ``structure=all`` run).
 """
 
 from __future__ import annotations
@@ -211,7 +226,8 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
               max_iter: int = 30, coarse_iter: int = 30, n_coarse: int = 500, n_fine: int | None = None,
               n_start: int | None = 250,
               seed: int = 0, max_rotation_deg: float | None = 60.0, margin: float = 0.5,
-              tolerance: float = 1e-6, rotation_search_deg: tuple[float, ...] = ()) -> RigidICPResult:
+              tolerance: float = 1e-6, rotation_search_deg: tuple[float, ...] = (),
+              start_rotation: np.ndarray | None = None) -> RigidICPResult:
     """Rigid ICP of ``source`` onto ``target`` that never loses to the plain ICP (module docstring).
 
     Start 0 (``candidates`` ``"all"`` or ``"identity"``) is the plain ICP: identity rotation from
@@ -266,6 +282,13 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
     criteria = reg.ICPConvergenceCriteria(tolerance, tolerance, int(max_iter))
     coarse_criteria = reg.ICPConvergenceCriteria(max_iteration=int(coarse_iter))
     keep = (1.0 - margin) ** 2           # the margin on the RMS as a factor on the mean square
+    R0 = np.eye(3) if start_rotation is None else np.asarray(start_rotation, dtype=np.float64)
+    if R0.shape != (3, 3) or not np.allclose(R0 @ R0.T, np.eye(3), atol=1e-6) or np.linalg.det(R0) <= 0:
+        raise KneeFMError(f"start_rotation must be a (3, 3) rotation matrix, got {R0.tolist()}")
+
+    def turn_deg(T: np.ndarray) -> float:
+        """Angle (degrees) by which ``T`` rotates beyond the start rotation."""
+        return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3] @ R0.T) - 1.0) / 2.0, -1.0, 1.0))))
 
     def score(T: np.ndarray) -> float:
         """Symmetric mean squared closest-point distance on the two farthest-point samples (mm²)."""
@@ -277,7 +300,7 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
         return s_alt < keep * s_ref - 1e-6          # (and by more than a micrometre RMS, for exact fits)
 
     def allowed(T: np.ndarray) -> bool:
-        return max_rotation_deg is None or rotation_angle_deg(T) <= max_rotation_deg
+        return max_rotation_deg is None or turn_deg(T) <= max_rotation_deg
 
     def run_levels(T: np.ndarray, s: float, distances, cloud, crit, estimation=p2p):
         """ICP levels from ``T`` (score ``s``): the lowest-scoring of ``T`` and the level results,
@@ -296,23 +319,23 @@ def rigid_icp(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray
     candidate_scores = [float("nan")] * len(starts)
     best = None                              # (score, T, rmse, fitness, start index)
     if has_identity and rotation_search_deg:  # start 0: rotation-equivariant grid search (docstring)
-        anchor = min(start_candidates(src, dst, source_weights, target_weights, "pca"), key=rotation_angle_deg)
+        anchor = min(start_candidates(src, dst, source_weights, target_weights, "pca"), key=turn_deg)
         T = equivariant_grid_start(src[s_idx], dst_cloud, src.mean(0), dst.mean(0), anchor[:3, :3],
                                    rotation_search_deg, levels[:1], score,
                                    reg.ICPConvergenceCriteria(tolerance, tolerance, int(coarse_iter)),
                                    None if max_rotation_deg is None else max_rotation_deg + 30.0)
         best = (*run_levels(T, np.inf, levels, src_fine, criteria), 0)
         candidate_scores[0] = best[0]
-    elif has_identity:                         # start 0: the plain ICP, exactly
+    elif has_identity:                         # start 0: the plain ICP, exactly (from R0 when given)
         T = np.eye(4)
-        T[:3, 3] = dst.mean(0) - src.mean(0)
+        T[:3, :3], T[:3, 3] = R0, dst.mean(0) - R0 @ src.mean(0)
         best = (*run_levels(T, np.inf, levels, src_fine, criteria), 0)
         candidate_scores[0] = best[0]
     coarse = {}
     for k in range(1 if has_identity else 0, len(starts)):
         T = starts[k]
         # a principal-axes start far beyond the orientation prior does not end inside it: skip it
-        if has_identity and max_rotation_deg is not None and rotation_angle_deg(T) > max_rotation_deg + 30.0:
+        if has_identity and max_rotation_deg is not None and turn_deg(T) > max_rotation_deg + 30.0:
             continue
         for dist in levels[:-1]:
             T = np.asarray(reg.registration_icp(src_coarse, dst_cloud, dist, T, p2p, coarse_criteria).transformation)
@@ -389,13 +412,24 @@ def rotation_angle_deg(T: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def shape_icp(template, subject, align_frame: str = "knee", **params) -> RigidICPResult:
+    """:func:`rigid_icp` of the template Shape onto the subject Shape, started in ``align_frame``
+    (``"knee"``: from the two knees' alignment, :func:`kneefm.correspondence.knee_frame.start_rotation`;
+    ``"scanner"``: from the identity); vertex areas weigh the principal axes."""
+    from kneefm.correspondence.knee_frame import start_rotation
+
+    return rigid_icp(template.verts, subject.verts, subject.normals, source_weights=template.vertex_areas,
+                     target_weights=subject.vertex_areas, start_rotation=start_rotation(template, subject, align_frame),
+                     **params)
+
+
 def icp_pointmap(template, subject, **params) -> tuple[np.ndarray, RigidICPResult]:
     """Rigidly align the template Shape onto the subject Shape and match nearest vertices.
 
     Returns ``t2s`` (n_T,) int64, ``t2s[i] = argmin_j ||R x_T,i + t − x_S,j||``, and the ICP result
-    (``transform`` template -> subject). ``params`` go to :func:`rigid_icp`.
+    (``transform`` template -> subject). ``params`` go to :func:`shape_icp` (``align_frame``) and
+    :func:`rigid_icp`.
     """
-    res = rigid_icp(template.verts, subject.verts, subject.normals, source_weights=template.vertex_areas,
-                    target_weights=subject.vertex_areas, **params)
+    res = shape_icp(template, subject, **params)
     t2s = cKDTree(subject.verts).query(_apply(res.transform, template.verts), workers=-1)[1].astype(np.int64)
     return t2s, res

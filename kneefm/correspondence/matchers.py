@@ -38,6 +38,7 @@ import numpy as np
 
 from kneefm.correspondence.fmap_solvers import descriptor_coefficients, procrustes_fmap, stiefel_fmap
 from kneefm.correspondence.icp import icp_pointmap
+from kneefm.correspondence.knee_frame import FRAMES
 from kneefm.correspondence.orientation import (aligned_geometry, extrinsic_channels, extrinsic_distortion,
                                                rigid_prealign)
 from kneefm.correspondence.pointmap import spectral_embeddings
@@ -190,6 +191,8 @@ class FunctionalMapMatcher(Matcher):
         zoomout_k_max, zoomout_step, zoomout_k_start: ZoomOut schedule (default k -> min eigenpairs).
         orientation_prior: ``"channels"`` (or True) | ``"select"`` | ``"none"`` (or False).
         prealign: ``"icp"`` | ``"centroid"`` | ``"none"`` rigid pre-alignment for the prior;
+        align_frame: ``"knee"`` | ``"scanner"``, the rotation that pre-alignment starts from
+        (:mod:`kneefm.correspondence.knee_frame`);
         icp_candidates: start candidates of that ICP (``"all"``, ``"identity"``, ``"pca"``).
         coord_weight, normal_weight: weights of the extrinsic descriptor channels (relative to the
         descriptor block); embed_coord_weight, embed_normal_weight: weights in the point-map steps
@@ -205,7 +208,8 @@ class FunctionalMapMatcher(Matcher):
                  orientation_prior: str | bool = "select", prealign: str = "icp",
                  icp_candidates: str = "all", coord_weight: float = 1.0, normal_weight: float = 0.5,
                  embed_coord_weight: float = 0.5, embed_normal_weight: float = 0.3,
-                 refine_samples: int | None = 1000, standardise: bool = True, surface_points: bool = True):
+                 refine_samples: int | None = 1000, standardise: bool = True, surface_points: bool = True,
+                 align_frame: str = "knee"):
         if refine not in REFINEMENTS:
             raise KneeFMError(f"unknown refinement {refine!r}; choose one of {REFINEMENTS}")
         prior = {True: "channels", False: "none"}.get(orientation_prior, orientation_prior)
@@ -218,6 +222,9 @@ class FunctionalMapMatcher(Matcher):
         self.coord_weight, self.normal_weight = coord_weight, normal_weight
         self.embed_coord_weight, self.embed_normal_weight = embed_coord_weight, embed_normal_weight
         self.surface_points = bool(surface_points)
+        if align_frame not in FRAMES:
+            raise KneeFMError(f"align_frame must be one of {FRAMES}, got {align_frame!r}")
+        self.align_frame = align_frame
 
     @abstractmethod
     def solve_fmap(self, A: np.ndarray, B: np.ndarray, template: Shape, subject: Shape) -> np.ndarray:
@@ -235,7 +242,7 @@ class FunctionalMapMatcher(Matcher):
         if self.prior == "none":
             return np.eye(4)
         icp = {"candidates": self.icp_candidates, "n_coarse": 500, "n_fine": 1000} if self.prealign == "icp" else {}
-        return rigid_prealign(template, subject, self.prealign, **icp)
+        return rigid_prealign(template, subject, self.prealign, self.align_frame, **icp)
 
     def _match(self, template, subject, F_T, F_S) -> MatchResult:
         t0 = time.perf_counter()

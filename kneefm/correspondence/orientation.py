@@ -35,40 +35,63 @@ from __future__ import annotations
 
 import numpy as np
 
-from kneefm.correspondence.icp import rigid_icp
 from kneefm.correspondence.validation import check_pointmap
 from kneefm.errors import KneeFMError
 from kneefm.geometry.shape import Shape
 from kneefm.linalg import thin_svd
 
 
-def rigid_prealign(template: Shape, subject: Shape, mode: str = "icp", **icp_params) -> np.ndarray:
+def rigid_prealign(template: Shape, subject: Shape, mode: str = "icp", align_frame: str = "knee", **icp_params) -> np.ndarray:
     """4×4 rigid transform template -> subject: ``"icp"`` (robust ICP), ``"centroid"``
-    (translation of area-weighted centroids), or ``"none"`` (identity)."""
+    (area-weighted centroids aligned), or ``"none"`` (identity).
+
+    ``align_frame`` (:mod:`kneefm.correspondence.knee_frame`): ``"knee"`` starts the ICP from the two
+    knees' alignment and gives ``"centroid"`` its rotation, so the prior moves with a rotated scan;
+    ``"scanner"`` uses the identity rotation (the scan's axes)."""
+    from kneefm.correspondence.icp import shape_icp
+    from kneefm.correspondence.knee_frame import start_rotation
+
     if mode == "none":
         return np.eye(4)
     if mode == "centroid":
+        R = start_rotation(template, subject, align_frame)
+        R = np.eye(3) if R is None else R
         T = np.eye(4)
+        T[:3, :3] = R
         T[:3, 3] = (subject.vertex_areas @ subject.verts / subject.area
-                    - template.vertex_areas @ template.verts / template.area)
+                    - R @ (template.vertex_areas @ template.verts / template.area))
         return T
     if mode == "icp":
-        T = rigid_icp(template.verts, subject.verts, subject.normals, source_weights=template.vertex_areas,
-                      target_weights=subject.vertex_areas, **icp_params).transform
+        T = shape_icp(template, subject, align_frame, **icp_params).transform
         # Open3D's ICP differs between calls by ~1e-14 (summation order); the functional-map
         # pipeline downstream (nearest neighbours in embeddings, iterative refinement) amplifies
         # that into different maps, so round it away: runs are reproducible from their seed.
-        return np.round(T, 9)
+        # What is rounded moves with the subject: the rotation relative to the start rotation R0
+        # (the knees' alignment), and the translation beyond the alignment of the vertex means.
+        # (Rounding the absolute rotation and translation made a rotated or shifted subject come
+        # out ~5e-10 off, which fm_optimization's descriptor fit amplified into other vertices.)
+        R0 = start_rotation(template, subject, align_frame)
+        R0 = np.eye(3) if R0 is None else R0
+        R = R0 @ np.round(R0.T @ T[:3, :3], 9)
+        centred = subject.verts.mean(0) - R @ template.verts.mean(0)
+        out = np.eye(4)
+        out[:3, :3], out[:3, 3] = R, centred + np.round(T[:3, 3] - centred, 9)
+        return out
     raise KneeFMError(f"unknown pre-alignment {mode!r}; choose 'icp', 'centroid' or 'none'")
 
 
 def aligned_geometry(template: Shape, subject: Shape, transform: np.ndarray
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Dimensionless extrinsic functions of both shapes in the subject frame.
+    """Dimensionless extrinsic functions of both shapes, in the template's frame.
 
-    Template points go through ``transform`` (template -> subject); both point sets are centred on
-    the subject's area-weighted centroid and divided by its RMS radius; template normals are
-    rotated.
+    Subject points go through the inverse of ``transform`` (template -> subject); both point sets
+    are centred on the subject's area-weighted centroid and divided by its RMS radius; subject
+    normals are rotated back. (The same functions as in the subject's frame, each row rotated by
+    ``R^T``: every use, a Frobenius data term or a nearest-neighbour distance, is invariant to that.
+    In the template's frame the template's functions do not depend on the subject at all, and the
+    subject's do not change when the subject is scanned rotated: a rotated scan changes them by
+    float rounding only, where in the subject's frame every value rotated, and the descriptor
+    optimisation of ``fm_optimization`` amplified the difference.)
 
     Shapes:
         transform: (4, 4) -> coords_T (n_T, 3), coords_S (n_S, 3), normals_T (n_T, 3), normals_S (n_S, 3).
@@ -79,8 +102,9 @@ def aligned_geometry(template: Shape, subject: Shape, transform: np.ndarray
     R, t = transform[:3, :3], transform[:3, 3]
     c = subject.vertex_areas @ subject.verts / subject.area
     radius = float(np.sqrt(subject.vertex_areas @ np.sum((subject.verts - c) ** 2, axis=1) / subject.area))
-    return ((template.verts @ R.T + t - c) / radius, (subject.verts - c) / radius,
-            template.normals @ R.T, subject.normals)
+    centre_in_template = (c - t) @ R                                  # R^T (c - t)
+    return ((template.verts - centre_in_template) / radius, ((subject.verts - c) @ R) / radius,
+            template.normals, subject.normals @ R)
 
 
 def extrinsic_channels(template: Shape, subject: Shape, transform: np.ndarray, coords: float = 1.0,

@@ -46,9 +46,13 @@ def nearest_neighbours(points: np.ndarray, queries: np.ndarray, block: int = 256
     (``argmin_j ||p_j||² − 2 q·p_j``; constant cost, ~35 ms CPU for 4K × 4K × 41 on one core). Rows
     are centred on the points' mean first to limit cancellation. ``block`` query rows at a time: a
     (256, 4K) float32 block (4 MB) stays in cache for the subtraction and the argmin, ~30 % less
-    CPU than 2048-row blocks. The block size can change a float32 product by an ulp (BLAS kernels):
-    on 40 phantom pairs 1 of 160K final matches changed, a tie at relative gap 4e-7 in float64,
-    where the new choice is the float64 nearest one.
+    CPU than 2048-row blocks. A float32 product changes by an ulp with the block size and with a
+    row's position in the matrix (BLAS tiling), so a relabelled copy of the points could tip a
+    near-tie: every query whose second-best float32 value lies within the float32 error bound of
+    its best (``4 d eps32 (|q|²/2 + max |p|²)``) has those candidates re-ranked by exact float64
+    distances, ties going to the smallest coordinates. That made every matcher's map invariant to a
+    relabelling of the subject (``tests/reliability/test_rigid_invariance.py``) at ~20 % of this
+    function's time (a second min pass over each block).
 
     Shapes:
         points: (n, d), queries: (m, d) -> (m,) int64.
@@ -61,15 +65,30 @@ def nearest_neighbours(points: np.ndarray, queries: np.ndarray, block: int = 256
     if points.shape[1] <= 6:
         return cKDTree(points).query(queries, k=1, workers=-1)[1].astype(np.int64)
     centre = points.mean(axis=0)
-    P = (points - centre).astype(np.float32)
-    Q = (queries - centre).astype(np.float32)
+    P64, Q64 = points - centre, queries - centre
+    P, Q = P64.astype(np.float32), Q64.astype(np.float32)
     half_sq = 0.5 * np.einsum("ij,ij->i", P, P)
+    # float32 values of ||p||²/2 − q·p are off by up to ~ n_dims · eps32 · (||q||² + max ||p||²)
+    # (and by BLAS tiling, with a row's position): candidates within 4x that of the minimum are
+    # re-ranked in float64, so that a relabelled or moved copy of the points gets the same matches
+    slack = 4.0 * P.shape[1] * np.finfo(np.float32).eps * (
+        0.5 * np.einsum("ij,ij->i", Q64, Q64) + float(np.max(np.einsum("ij,ij->i", P64, P64))))
     out = np.empty(len(Q), dtype=np.int64)
     PT = np.ascontiguousarray(P.T)
     for s in range(0, len(Q), block):
         G = Q[s:s + block] @ PT                              # (b, n) float32
         np.subtract(half_sq, G, out=G)                       # ||p||²/2 − q·p, in place
-        out[s:s + block] = G.argmin(axis=1)
+        best = G.argmin(axis=1)
+        rows = np.arange(len(G))
+        first = G[rows, best]
+        G[rows, best] = np.inf
+        limit = first + slack[s:s + block]
+        for r in np.flatnonzero(G.min(axis=1) <= limit):     # near-ties: exact float64 distances
+            G[r, best[r]] = first[r]
+            cand = np.flatnonzero(G[r] <= limit[r])
+            d = np.sum((P64[cand] - Q64[s + r]) ** 2, axis=1)
+            best[r] = cand[np.lexsort((*P64[cand].T[::-1], d))[0]]     # ties: smallest coordinates
+        out[s:s + block] = best
     return out
 
 

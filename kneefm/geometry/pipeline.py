@@ -13,20 +13,35 @@ is mirrored: :meth:`kneefm.data.folder.LabelMapFolder.source_key`): change the f
 parameter and the shape is recomputed; delete the cache at any time. Files are written
 atomically (see :mod:`kneefm.cache`). The parallel jobs are per subject
 (:func:`prepare_subject_shapes`), so a subject's label map is read once for all its structures.
+
+Every shape also carries its subject's knee anchor points (``Shape.anchor``: a sample of the FB
+and TB surfaces, :mod:`kneefm.geometry.knee_anchor`), from which rigid alignments start
+(:mod:`kneefm.correspondence.knee_frame`). They are cached per subject as
+``<cache_dir>/shapes/anchor_<key>.npz``, ``key = content_hash(dataset.subject_key(subject), anchor
+parameters)``: the whole subject, since the bones are not the structure's own source. A subject
+without FB or TB (no such label configured, no such mesh file) has no anchor.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from kneefm.cache import cached_npz, content_hash
+from kneefm.errors import KneeFMError
 from kneefm.geometry.build import make_shape, surface_to_shape_mesh
+from kneefm.geometry.knee_anchor import (ANCHOR_N_POINTS, ANCHOR_SPACING_MM, ANCHOR_STRUCTURES,
+                                         anchor_points_from_masks, anchor_points_from_surfaces)
 from kneefm.geometry.meshing import MeshingParams, mask_to_mesh
 from kneefm.geometry.shape import Shape
 from kneefm.progress import progress
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -59,9 +74,57 @@ def compute_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
     return make_shape(verts, faces, k=params.k, subject_id=subject_id, structure=structure)
 
 
+def has_anchor_bones(dataset, subject_id: str) -> bool:
+    """Whether the subject has every :data:`~kneefm.geometry.knee_anchor.ANCHOR_STRUCTURES`: a mesh
+    file of each (a dataset of surfaces), or a configured label value for each (label maps)."""
+    meshes = getattr(dataset, "meshes", None)
+    if getattr(dataset, "surface", None) is not None and meshes is not None:
+        return all(s in meshes.get(subject_id, {}) for s in ANCHOR_STRUCTURES)
+    labels = getattr(dataset, "labels", None) or {}
+    return all(labels.get(s) is not None for s in ANCHOR_STRUCTURES)
+
+
+def compute_anchor(dataset, subject_id: str, read: Callable[[], object] | None = None) -> np.ndarray | None:
+    """The subject's knee anchor points ``(a, 3)`` world mm (no cache), or None without both bones
+    (no such label or mesh configured; a bone absent from the label map or implausible, logged)."""
+    if not has_anchor_bones(dataset, subject_id):
+        return None
+    surface = getattr(dataset, "surface", None)
+    if surface is not None:
+        return anchor_points_from_surfaces([surface(subject_id, s) for s in ANCHOR_STRUCTURES], ANCHOR_N_POINTS)
+    label_map = dataset.read(subject_id) if read is None else read()
+    try:
+        masks = [dataset.structure_mask(label_map, s) for s in ANCHOR_STRUCTURES]
+    except KneeFMError as exc:       # e.g. a map to predict missing structures from, without its bones
+        log.warning("no knee anchor for subject %s (%s): its alignments start from the scanner frame", subject_id, exc)
+        return None
+    return anchor_points_from_masks(masks, label_map.affine, ANCHOR_N_POINTS, ANCHOR_SPACING_MM)
+
+
+def prepare_anchor(dataset, subject_id: str, cache_dir: str | Path | None = None,
+                   read: Callable[[], object] | None = None) -> np.ndarray | None:
+    """:func:`compute_anchor`, from the per-subject cache when it is there (module docstring; a
+    subject without anchor is cached as a (0, 3) array)."""
+    if not has_anchor_bones(dataset, subject_id):
+        return None
+    key = content_hash(*dataset.subject_key(subject_id), "knee anchor", ANCHOR_STRUCTURES, ANCHOR_N_POINTS,
+                       ANCHOR_SPACING_MM)
+
+    def compute() -> dict[str, np.ndarray]:
+        anchor = compute_anchor(dataset, subject_id, read)
+        return {"anchor": np.zeros((0, 3)) if anchor is None else anchor}
+
+    arrays = cached_npz(Path(cache_dir) / "shapes" if cache_dir else None, f"anchor_{key}", compute,
+                        required=("anchor",))
+    anchor = np.asarray(arrays["anchor"], dtype=np.float64)
+    return anchor if len(anchor) else None
+
+
 def prepare_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
-                  cache_dir: str | Path | None = None, read: Callable[[], object] | None = None) -> Shape:
-    """One shape, from the cache when it is there (``read``: see :func:`compute_shape`)."""
+                  cache_dir: str | Path | None = None, read: Callable[[], object] | None = None,
+                  anchor: Callable[[], np.ndarray | None] | None = None) -> Shape:
+    """One shape, from the cache when it is there, with its subject's anchor points (``read``: see
+    :func:`compute_shape`; ``anchor``: returns them, default :func:`prepare_anchor`)."""
     key = _shape_key(dataset, subject_id, structure, params)
     arrays = cached_npz(
         Path(cache_dir) / "shapes" if cache_dir else None, f"shape_{structure}_{key}",
@@ -69,6 +132,7 @@ def prepare_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
         required=("verts", "faces", "evecs", "evals", "vertex_areas", "normals"))
     shape = Shape.from_arrays(arrays)
     shape.subject_id, shape.structure = subject_id, structure
+    shape.anchor = prepare_anchor(dataset, subject_id, cache_dir, read) if anchor is None else anchor()
     return shape
 
 
@@ -77,7 +141,8 @@ def prepare_subject_shapes(dataset, subject_id: str, structures: tuple[str, ...]
     """The shapes of several structures of one subject, in ``structures`` order; its label map
     is read once, and only if a shape is not cached."""
     read = functools.cache(lambda: dataset.read(subject_id))
-    return [prepare_shape(dataset, subject_id, s, params, cache_dir, read) for s in structures]
+    anchor = functools.cache(lambda: prepare_anchor(dataset, subject_id, cache_dir, read))
+    return [prepare_shape(dataset, subject_id, s, params, cache_dir, read, anchor) for s in structures]
 
 
 def prepare_shapes(dataset, subject_ids: list[str], structures: tuple[str, ...], params: ShapeParams,

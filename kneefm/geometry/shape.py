@@ -18,6 +18,10 @@ class Shape:
         vertex_areas: (n,) float64, lumped (barycentric) mass ``M = diag(vertex_areas)``.
         evals:        (k,) float64, ascending eigenvalues of ``L phi = lambda M phi`` (1/mm^2).
         evecs:        (n, k) float64, mass-orthonormal: ``evecs.T @ M @ evecs = I``.
+        anchor:       (a, 3) float64 or None, world mm: a sample of the subject's bone surfaces (FB
+                      and TB, :mod:`kneefm.geometry.knee_anchor`), the same for all its structures;
+                      rigid alignments start from the two knees' alignment
+                      (:mod:`kneefm.correspondence.knee_frame`). Moves with the scan like ``verts``.
     """
 
     verts: np.ndarray
@@ -28,6 +32,7 @@ class Shape:
     evecs: np.ndarray
     subject_id: str = ""
     structure: str = ""
+    anchor: np.ndarray | None = None
 
     @property
     def n_verts(self) -> int:
@@ -53,6 +58,7 @@ class Shape:
             "verts": self.verts, "faces": self.faces, "normals": self.normals,
             "vertex_areas": self.vertex_areas, "evals": self.evals, "evecs": self.evecs,
             "subject_id": np.array(self.subject_id), "structure": np.array(self.structure),
+            **({} if self.anchor is None else {"anchor": self.anchor}),
         }
 
     @classmethod
@@ -66,6 +72,7 @@ class Shape:
             evecs=np.asarray(arrays["evecs"], dtype=np.float64),
             subject_id=str(arrays.get("subject_id", "")),
             structure=str(arrays.get("structure", "")),
+            anchor=np.asarray(arrays["anchor"], dtype=np.float64) if "anchor" in arrays else None,
         )
 
     def to_pyg(self):

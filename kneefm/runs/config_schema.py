@@ -313,6 +313,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "method.params.orientation_prior": OneOf(("channels", "select", "none", True, False)),
     "method.params.prealign": OneOf(("icp", "centroid", "none")),
     "method.params.icp_candidates": OneOf(("all", "identity", "pca")),
+    "method.params.align_frame": OneOf(_registry("kneefm.correspondence.knee_frame", "FRAMES")),
     "method.params.standardise": FLAG,
     **{f"method.params.{w}": NON_NEGATIVE for w in ("coord_weight", "normal_weight", "embed_coord_weight",
                                                    "embed_normal_weight", "alpha", "beta")},

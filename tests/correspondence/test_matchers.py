@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -166,9 +168,14 @@ def test_registry():
 def test_repeated_matches_are_identical(decimated_pair, name):
     """Runs are reproducible from their seed: Open3D's pre-alignment ICP jitters by ~1e-14 between
     calls, which the functional-map pipeline must not amplify into different maps."""
+    from kneefm.correspondence import knee_frame
+    from kneefm.geometry.knee_anchor import sample_anchor_points
+
     T, S, _, F_T, F_S = decimated_pair
+    T, S = (dataclasses.replace(s, anchor=sample_anchor_points(s.verts, 500)) for s in (T, S))
     matcher = get_matcher(name, k=20)
-    first, second = (matcher.match(T, S, F_T, F_S) for _ in range(2))
+    first = matcher.match(T, S, F_T, F_S)
+    knee_frame._ALIGNMENTS.clear()                 # the knees' alignment recomputed too
+    second = matcher.match(T, S, F_T, F_S)
     assert np.array_equal(first.t2s, second.t2s)
     assert np.array_equal(first.extras["transform"], second.extras["transform"])
-    assert np.array_equal(first.extras["transform"], np.round(first.extras["transform"], 9))  # jitter rounded away

@@ -116,3 +116,22 @@ def test_weighted_source_basis_formula(permuted_pair):
     expected = (w * T.area / w.sum())[:, None] * T.evecs[sub, :8]
     np.testing.assert_allclose(weighted_source_basis(T, 8, sub, w), expected, rtol=1e-15, atol=0)
     assert np.array_equal(weighted_source_basis(T, 12, sub, w)[:, :8], weighted_source_basis(T, 8, sub, w))
+
+
+def test_near_ties_in_float32_are_decided_in_float64_and_do_not_depend_on_the_order():
+    """Queries a hair (1e-9, far below float32's resolution) nearer one of two points: the float64
+    nearest is found, for the points in any order (a float32 product's rounding depends on a row's
+    position in the matrix)."""
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(1500, 40))
+    twins = base + 0.01 * rng.normal(size=base.shape)          # each point with a close twin
+    P = np.concatenate([base, twins])
+    a = rng.choice(len(base), size=200, replace=False)
+    b = a + len(base)
+    Q = 0.5 * (P[a] + P[b]) + 1e-9 * (P[a] - P[b])            # a hair nearer P[a] than its twin
+    ref = np.argmin(((Q[:, None, :] - P[None, :, :]) ** 2).sum(-1), axis=1)
+    assert np.array_equal(ref, a)
+    assert np.array_equal(nearest_neighbours(P, Q), a)
+    perm = rng.permutation(len(P))
+    inverse = np.argsort(perm)
+    assert np.array_equal(nearest_neighbours(P[perm], Q), inverse[a])

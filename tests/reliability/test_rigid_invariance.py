@@ -6,10 +6,12 @@ points (``subject.verts[t2s]`` for every template vertex) must move with it, to 
 * **Translations of any size and every relabelling of the vertices**: every registered method,
   exactly (centroids are aligned, every sample and score is keyed on geometry, descriptors and
   networks act per vertex).
-* **Rotations**: the orientation prior of the default ICP *is* the scanner frame (its identity
-  start), so a rotated scan may settle in another basin (``kneefm.correspondence.icp``, "Rotating
-  the scan", measures 0.9 mm on the phantom). With ``rotation_search_deg`` the ICP start is
-  rotation-equivariant, and then the registered points move with a rotated subject too.
+* **Rotations of any angle**: every registered method, since every rigid alignment starts from
+  the alignment of the two shapes' knee anchors (:mod:`kneefm.correspondence.knee_frame`), not
+  from the scanner's axes. The anchors here are samples of each shape's own surface (in a run: of
+  its subject's femur and tibia); they move with the shape, as a scan's bones do. With
+  ``align_frame="scanner"`` (the former default) a rotated subject does move the map, which is
+  checked too, so that the test can fail.
 
 The pairs: a non-symmetric bumpy surface as template and a smoothly deformed (non-isometric)
 re-meshing of it as subject, so that no method gets the trivial identity map; and two voxel shapes
@@ -28,6 +30,7 @@ import torch
 
 from kneefm.correspondence.matchers import get_matcher, matcher_class, registered_methods
 from kneefm.descriptors.registry import compute_descriptor
+from kneefm.geometry.knee_anchor import sample_anchor_points
 from kneefm.geometry.shape import Shape
 from kneefm.geometry.meshing import MeshingParams, mask_to_mesh
 from tests.helpers.meshes import bumpy_surface, decimate, make, rotation
@@ -69,9 +72,14 @@ def _voxel_pair() -> tuple[Shape, Shape]:
 PAIRS = {"decimated": _decimated_pair, "voxel": _voxel_pair}
 
 
+def _with_anchor(shape: Shape) -> Shape:
+    """The shape with knee anchor points: a farthest-point sample of its own surface."""
+    return dataclasses.replace(shape, anchor=sample_anchor_points(shape.verts, 600))
+
+
 @pytest.fixture(scope="module", params=list(PAIRS))
 def pair(request) -> tuple[Shape, Shape]:
-    return PAIRS[request.param]()
+    return tuple(_with_anchor(s) for s in PAIRS[request.param]())
 
 
 def moved(shape: Shape, M: np.ndarray, perm: np.ndarray) -> Shape:
@@ -83,7 +91,9 @@ def moved(shape: Shape, M: np.ndarray, perm: np.ndarray) -> Shape:
         return out
 
     R, t = M[:3, :3], M[:3, 3]
+    anchor = None if shape.anchor is None else shape.anchor @ R.T + t
     return dataclasses.replace(shape, verts=relabel(shape.verts @ R.T + t), normals=relabel(shape.normals @ R.T),
+                               anchor=anchor,
                                faces=perm[shape.faces], vertex_areas=relabel(shape.vertex_areas),
                                evecs=relabel(shape.evecs))
 
@@ -152,16 +162,43 @@ def test_registered_points_move_with_a_translated_relabelled_subject(pair, metho
     assert drift.max() <= TOLERANCE_MM, f"{method}: mean {drift.mean():.3f} mm, max {drift.max():.3f} mm"
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_icp_with_the_equivariant_start_moves_with_a_rotated_subject(pair, seed):
-    """Random rotations (up to 25°, the scan-to-scan range of knee MRI) about the image origin,
-    translations and relabelling: with ``rotation_search_deg`` the registered points follow."""
-    template, subject = pair
+def _rigid_motion(seed: int, low_deg: float, high_deg: float) -> np.ndarray:
     rng = np.random.default_rng(seed)
     M = np.eye(4)
-    M[:3, :3] = rotation(rng.normal(size=3), rng.uniform(10.0, 25.0))
-    M[:3, 3] = rng.uniform(-30.0, 30.0, 3)
-    perm = rng.permutation(subject.n_verts)
-    matcher = get_matcher("icp", rotation_search_deg=(30.0, 60.0, 90.0))
+    M[:3, :3] = rotation(rng.normal(size=3), rng.uniform(low_deg, high_deg))
+    M[:3, 3] = rng.uniform(-60.0, 60.0, 3)
+    return M
+
+
+@pytest.mark.parametrize("method", list(BUILDERS))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_registered_points_move_with_a_rotated_subject(pair, method, seed):
+    """Random rotations (10-180° about a random axis), translations and relabelling: the registered
+    points follow, for every method, since alignments start in the knee frame."""
+    template, subject = pair
+    M = _rigid_motion(seed, 10.0, 180.0)
+    perm = np.random.default_rng(seed + 7).permutation(subject.n_verts)
+    drift = _drift(BUILDERS[method](template), template, subject, M, perm)
+    assert drift.max() <= TOLERANCE_MM, f"{method}: mean {drift.mean():.3f} mm, max {drift.max():.3f} mm"
+
+
+def test_the_scanner_frame_is_not_rotation_invariant(pair):
+    """The control: started from the scanner's axes, the ICP does not follow a 90° turn."""
+    template, subject = pair
+    M = _rigid_motion(3, 90.0, 90.0)
+    perm = np.random.default_rng(3).permutation(subject.n_verts)
+    drift = _drift(get_matcher("icp", align_frame="scanner"), template, subject, M, perm)
+    assert drift.mean() > 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_icp_with_the_equivariant_start_moves_with_a_rotated_subject(pair, seed):
+    """Without anchors (scanner frame), ``rotation_search_deg`` makes the ICP start itself
+    rotation-equivariant (up to 25°, the scan-to-scan range of knee MRI)."""
+    template, subject = (dataclasses.replace(s, anchor=None) for s in pair)
+    M = _rigid_motion(seed, 10.0, 25.0)
+    M[:3, 3] /= 2.0
+    perm = np.random.default_rng(seed).permutation(subject.n_verts)
+    matcher = get_matcher("icp", rotation_search_deg=(30.0, 60.0, 90.0), align_frame="scanner")
     drift = _drift(matcher, template, subject, M, perm)
     assert drift.max() <= TOLERANCE_MM, f"mean {drift.mean():.3f} mm, max {drift.max():.3f} mm"
