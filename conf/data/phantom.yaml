@@ -12,6 +12,10 @@ plate_variation: narrow
 # over-segmentation next to the tibial plates, islands, plate merges, lost edge slices: docs/phantom_autoseg.md);
 # data=phantom_autoseg_realistic selects it with its own folder
 autoseg_errors: under
+# 0 (the phantom as before) | up to 45: each subject's voxel grid turned by its own random oblique rotation of
+# at most this many degrees (the anatomy stays; its voxelisation differs from the template's, as between
+# real scans); data=phantom_oblique selects 15 with its own folder
+grid_rotation_deg: 0
 root: ${paths.data_dir}/phantom_n${data.n_subjects}_seed${data.seed}
 labels: {FB: 1, FC: 2, TB: 3, TCM: 4, TCL: 5}
 split_tibial_cartilage: null

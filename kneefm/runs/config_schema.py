@@ -298,6 +298,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "data.n_subjects": Number(low=2, integer=True),         # a template and at least one subject
     "data.spacing.*": POSITIVE,
     "data.pathology_fraction": SHARE,
+    "data.grid_rotation_deg": Number(0, 45),
     "data.plate_variation": OneOf(_registry("kneefm.data.phantom.plates", "PLATE_VARIATIONS")),
     "data.autoseg_errors": OneOf(_registry("kneefm.data.phantom.autoseg_model", "AUTOSEG_PRESETS")),
     # conf/descriptor

@@ -76,7 +76,8 @@ def build_dataset(data_cfg: Mapping[str, Any], n_jobs: int = 1) -> LabelMapFolde
                             test_fraction=float(data_cfg["test_fraction"]),
                             pathology_fraction=float(data_cfg["pathology_fraction"]),
                             plate_variation=str(data_cfg.get("plate_variation", "narrow")),
-                            autoseg_errors=str(data_cfg.get("autoseg_errors", "under")), n_jobs=n_jobs)
+                            autoseg_errors=str(data_cfg.get("autoseg_errors", "under")),
+                            grid_rotation_deg=float(data_cfg.get("grid_rotation_deg", 0.0)), n_jobs=n_jobs)
         generate_phantom(root, cfg)
         kind = "folder"
     if not Path(root).exists():

@@ -61,6 +61,14 @@ class PhantomConfig:
     plates, cartilage islands, medial-lateral plate merges and lost edge slices, with rates from the
     automatic knee segmentation literature). Only ``autoseg/`` depends on it; it enters
     ``phantom.json`` (``config.autoseg_errors``) whenever it is not ``"under"``, as ``plate_variation``.
+
+    ``grid_rotation_deg``: each subject's voxel grid turned about ``image_center`` by its own
+    rotation, of an angle uniform in ``[0, grid_rotation_deg]`` about a uniformly random axis (stream
+    ``(seed, index, 2)``), as real scans are planned obliquely, each differently (:meth:`subject_affine`).
+    The anatomy stays where it is in the world, so the ground truth does not change; what changes is
+    how it is voxelised (staircases and triangulations no longer shared with the template), and
+    where the field of view cuts the shafts. ``0`` (the default) is the phantom as before, bit for
+    bit, and enters ``phantom.json`` only when it is not 0.
     """
 
     n_subjects: int = 60
@@ -80,6 +88,7 @@ class PhantomConfig:
     coarse_step_mm: float = 1.8
     plate_variation: str = "narrow"
     autoseg_errors: str = "under"
+    grid_rotation_deg: float = 0.0
 
     def __post_init__(self):
         def bad(name, why):
@@ -105,6 +114,8 @@ class PhantomConfig:
             bad("plate_variation", f"must be one of {PLATE_VARIATIONS}")
         if self.autoseg_errors not in AUTOSEG_PRESETS:
             bad("autoseg_errors", f"must be one of {AUTOSEG_PRESETS}")
+        if not 0.0 <= float(self.grid_rotation_deg) <= 45.0:
+            bad("grid_rotation_deg", "must lie in [0, 45] degrees")
         object.__setattr__(self, "spacing", tuple(float(s) for s in spacing))
         if np.ndim(self.fov_mm):
             object.__setattr__(self, "fov_mm", tuple(float(f) for f in self.fov_mm))
@@ -119,7 +130,7 @@ class PhantomConfig:
         """
         d = dataclasses.asdict(self)
         d.pop("n_jobs")
-        for key, old in (("plate_variation", "narrow"), ("autoseg_errors", "under")):
+        for key, old in (("plate_variation", "narrow"), ("autoseg_errors", "under"), ("grid_rotation_deg", 0.0)):
             if d[key] == old:
                 d.pop(key)
         return json.loads(json.dumps(d))
@@ -140,6 +151,22 @@ class PhantomConfig:
         aff = np.diag([*spacing, 1.0])
         aff[:3, 3] = np.asarray(self.image_center) - (np.asarray(self.shape) - 1) / 2.0 * spacing
         return aff
+
+    def subject_affine(self, index: int) -> np.ndarray:
+        """Subject ``index``'s voxel -> world affine (4, 4): :attr:`affine`, turned about
+        ``image_center`` by the subject's own grid rotation when ``grid_rotation_deg > 0``."""
+        if self.grid_rotation_deg == 0:
+            return self.affine
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, index, 2]))
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        angle = np.deg2rad(rng.uniform(0.0, self.grid_rotation_deg))
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+        turn = np.eye(4)
+        centre = np.asarray(self.image_center)
+        turn[:3, :3], turn[:3, 3] = R, centre - R @ centre
+        return turn @ self.affine
 
 
 def subject_id(index: int) -> str:
@@ -164,7 +191,7 @@ def generate_subject(index: int, config: PhantomConfig | None = None
         translation_mm=config.translation_mm, rbf_count=config.rbf_count, rbf_sigma_mm=config.rbf_sigma_mm,
         rbf_amplitude_mm=config.rbf_amplitude_mm, half_fov=half_fov,
         plate_variation=check_plate_variation(config.plate_variation))
-    affine, shape = config.affine, config.shape
+    affine, shape = config.subject_affine(index), config.shape
     labels = rasterize_subject(anatomy, deformation, affine, shape, coarse_factor=config.coarse_factor)
     autoseg = subject_autoseg(labels, index, config) if config.autoseg else None
     return labels, autoseg, affine, ground_truth_arrays(deformation, anatomy, affine, shape, kind)
