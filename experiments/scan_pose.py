@@ -142,6 +142,7 @@ def main(argv=None) -> int:
     p.add_argument("--workdir", default=str(ROOT / "data" / "scan_pose"))
     p.add_argument("--out", default=str(ROOT / "experiments" / "outputs" / "scan_pose"))
     p.add_argument("--n-jobs", type=int, default=2)
+    p.add_argument("--descriptor", default="shot", help="descriptor of the functional-map methods (shot | wks | hks)")
     args = p.parse_args(argv)
 
     from kneefm.correspondence.matchers import get_matcher, matcher_class
@@ -169,6 +170,10 @@ def main(argv=None) -> int:
         shapes[variant] = prepare_shapes(ds, subjects, tuple(args.structures), params, cache, args.n_jobs)
         print(f"  {variant}: shapes ready ({time.time() - t0:.0f} s)", flush=True)
 
+    def describe(shape):
+        kw = {"radius_rel": 0.10} if args.descriptor == "shot" else {}
+        return compute_descriptor(args.descriptor, shape, None, **kw)
+
     rows = {}          # (variant, method) -> [error, drift] per subject and structure
     for structure in args.structures:
         tmpl = template_shapes[(template_id, structure)]
@@ -176,13 +181,13 @@ def main(argv=None) -> int:
             matcher_name, mparams = METHODS[name]
             matcher = get_matcher(matcher_name, **mparams)
             needs = matcher_class(matcher_name).needs_descriptors
-            F_T = compute_descriptor("shot", tmpl, None, radius_rel=0.10) if needs else None
+            F_T = describe(tmpl) if needs else None
             for sid in subjects:
                 true = gt.map_points(tmpl.verts, template_id, sid)
                 landed = {}
                 for variant in VARIANTS:
                     S = shapes[variant][(sid, structure)]
-                    F_S = compute_descriptor("shot", S, None, radius_rel=0.10) if needs else None
+                    F_S = describe(S) if needs else None
                     res = matcher.match(tmpl, S, F_T, F_S)
                     pts = res.registered_points(S)
                     M = motions[variant][sid]
@@ -194,7 +199,8 @@ def main(argv=None) -> int:
             print(f"  {structure} {name} done ({time.time() - t0:.0f} s)", flush=True)
 
     lines = [f"## Scan pose: template {template_id} -> {len(subjects)} subjects re-gridded "
-             f"(phantom n={args.n_subjects}, seed {args.seed}; rotated by {args.degrees:g}°)", "",
+             f"(phantom n={args.n_subjects}, seed {args.seed}; rotated by {args.degrees:g}°; "
+             f"descriptor {args.descriptor})", "",
              "Cells: mean error mm (mean drift mm against the original scan, rotation undone).", "",
              "| variant | method | " + " | ".join(args.structures) + " |",
              "|---|---|" + "---|" * len(args.structures)]
