@@ -109,25 +109,25 @@ def _is_off(value) -> bool:
     return value is False or (isinstance(value, str) and value.strip().lower() == "off")
 
 
-def spec_problem(value) -> str | None:
-    """Why ``value`` is no ``data.plausibility`` node (keys only; their values are checked on
-    their own), or ``None``."""
+def _mapping_problem(value, allowed, unknown_text: str) -> str | None:
+    """Why ``value`` is neither ``None`` nor a mapping with keys among ``allowed``, or ``None``."""
     if value is None:
         return None
     if not isinstance(value, Mapping):
         return "is not a mapping"
-    unknown = [str(k) for k in value if k not in SPEC_KEYS]
-    return f"has unknown key(s) {', '.join(unknown)}" if unknown else None
+    unknown = [str(k) for k in value if k not in allowed]
+    return f"{unknown_text} {', '.join(unknown)}" if unknown else None
+
+
+def spec_problem(value) -> str | None:
+    """Why ``value`` is no ``data.plausibility`` node (keys only; their values are checked on
+    their own), or ``None``."""
+    return _mapping_problem(value, SPEC_KEYS, "has unknown key(s)")
 
 
 def volumes_problem(value) -> str | None:
     """Why ``value`` is no ``data.plausibility.volume_mm3`` mapping (its keys), or ``None``."""
-    if value is None:
-        return None
-    if not isinstance(value, Mapping):
-        return "is not a mapping"
-    unknown = [str(k) for k in value if k not in STRUCTURES]
-    return f"names unknown structure(s) {', '.join(unknown)}" if unknown else None
+    return _mapping_problem(value, STRUCTURES, "names unknown structure(s)")
 
 
 def volume_range_problem(value) -> str | None:

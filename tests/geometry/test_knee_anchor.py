@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from kneefm.data.folder import LabelMapFolder
-from kneefm.data.phantom import PhantomConfig, generate_phantom
 from kneefm.errors import KneeFMError
 from kneefm.geometry.knee_anchor import anchor_points_from_masks, anchor_points_from_surfaces, sample_anchor_points
 from kneefm.geometry.pipeline import ShapeParams, prepare_anchor, prepare_shapes
 from kneefm.geometry.meshing import MeshingParams
 from tests.helpers.meshes import rotation
+from tests.helpers.phantoms import coarse_phantom
 
 
 def _masks():
@@ -70,9 +70,7 @@ def test_an_empty_bone_is_an_error():
 
 @pytest.fixture(scope="module")
 def tiny_phantom(tmp_path_factory):
-    root = tmp_path_factory.mktemp("phantom")
-    generate_phantom(root, PhantomConfig(n_subjects=2, seed=5, spacing=(1.2, 1.2, 1.2)))
-    return LabelMapFolder(root)
+    return coarse_phantom(tmp_path_factory, 2, 5)
 
 
 def test_every_shape_of_a_subject_carries_its_cached_anchor(tiny_phantom, tmp_path):

@@ -3,18 +3,15 @@
 import numpy as np
 import pytest
 
-from kneefm.data.folder import LabelMapFolder
-from kneefm.data.phantom import PhantomConfig, generate_phantom
 from kneefm.geometry.meshing import MeshingParams
 from kneefm.geometry.pipeline import ShapeParams, prepare_shapes
 from kneefm.runs.template import choose_template
+from tests.helpers.phantoms import coarse_phantom
 
 
 @pytest.fixture(scope="module")
 def tiny_phantom(tmp_path_factory):
-    root = tmp_path_factory.mktemp("phantom")
-    generate_phantom(root, PhantomConfig(n_subjects=4, seed=3, spacing=(1.2, 1.2, 1.2)))
-    return LabelMapFolder(root)
+    return coarse_phantom(tmp_path_factory, 4, 3)
 
 
 PARAMS = ShapeParams(meshing=MeshingParams(target_faces=1200), k=12)

@@ -4,16 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from kneefm.data.folder import LabelMapFolder
-from kneefm.data.phantom import PhantomConfig, generate_phantom
 from kneefm.runs.template import choose_template
+from tests.helpers.phantoms import coarse_phantom
 
 
 @pytest.fixture(scope="module")
 def phantom(tmp_path_factory):
-    root = tmp_path_factory.mktemp("phantom")
-    generate_phantom(root, PhantomConfig(n_subjects=6, seed=5, spacing=(1.2, 1.2, 1.2)))
-    return LabelMapFolder(root)
+    return coarse_phantom(tmp_path_factory, 6, 5)
 
 
 def test_template_choice_is_the_same_with_worker_processes(phantom, tmp_path):
