@@ -7,4 +7,5 @@ name: deep_fmap
 params:
   k: ${shape.k}
   refine: icp       # icp | zoomout | none
+  zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

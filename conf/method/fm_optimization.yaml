@@ -4,4 +4,5 @@ params:
   k: ${shape.k}
   alpha: 1.0e-3
   refine: icp       # icp | zoomout | none
+  zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

@@ -6,4 +6,5 @@ name: fmnet
 params:
   k: ${shape.k}
   refine: icp
+  zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

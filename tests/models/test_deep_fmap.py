@@ -92,6 +92,20 @@ def test_matcher_recovers_a_relabelled_rigidly_moved_copy_exactly(surface):
     np.testing.assert_allclose(res.extras["transform"][:3, :3], R, atol=1e-3)
 
 
+def test_zoomout_grows_the_map_to_a_larger_basis_than_the_networks(surface):
+    """``refine="zoomout"`` with ``zoomout_k_max`` above ``k``: the final map is in the larger basis
+    (the shapes' 20 eigenpairs, the network's 12), and a moved copy is still matched exactly."""
+    T, v, f = surface
+    v2, f2, perm = permuted_copy(v + np.array([3.0, -1.0, 2.0]), f, seed=6)
+    S = make(v2, f2, k=20)
+    torch.manual_seed(0)
+    net = DeepFMapNet(input_width(INPUTS), width=16, out_dim=16, n_blocks=2)
+    matcher = DeepFMapMatcher(net, INPUTS, TemplateFrame.of(T), k_eig=20, k=12, refine="zoomout", zoomout_k_max=20)
+    res = matcher.match(T, S)
+    assert res.C.shape == (20, 20) and res.extras["C_initial"].shape == (12, 12)
+    assert np.mean(res.t2s == perm) > 0.99
+
+
 def test_test_time_adaptation_lowers_the_pair_loss_and_leaves_the_network_unchanged(surface):
     T, v, f = surface
     S = make(v * np.array([1.1, 0.95, 1.0]), f, k=20)
