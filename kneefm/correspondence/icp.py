@@ -104,8 +104,9 @@ grid ±30/60/90° per structure        3.38 / 4.32 / 3.29 / 1.93 / 2.38  (the sa
 The grid search (``rotation_search_deg``, :func:`equivariant_grid_start`; kept as an option for
 shapes without anchors) picks each structure's start by its symmetric score, and a tibial plate's
 in-plane rotations score nearly alike: it lost 27 % / 80 % on TCM / TCL. The knees' alignment
-picks the start from the femur and tibia together, which a wrong turn does not fit (0.7-6.3° from
-the true knee rotation of those 15 subjects, mean 2.6°; the identity was 4.8-15.5° from it), and
+picks the start from the femur and tibia together, which a wrong turn does not fit (a prototype on the
+full FB + TB meshes: 0.7-6.3° from the true knee rotation of those 15 subjects, mean 2.6°; the
+identity was 4.8-15.5° from it), and
 it is the same on the moved copies to 0.000 mm. Against the scanner frame it is within 1.5 % on
 FB / TB / TCM, 2.4 % better on FC and 5 % worse on TCL (1.39 against 1.32 mm) on scans that share
 the template's orientation, as the phantom's do, and better on every structure once they do not

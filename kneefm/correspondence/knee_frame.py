@@ -12,8 +12,8 @@ surfaces together (:mod:`kneefm.geometry.knee_anchor`, ``Shape.anchor``) rigidly
 the subject's, by the rigid ICP from the four proper principal-axes alignments of the two clouds,
 the one of lowest symmetric closest-point score kept (no orientation cap; :func:`knee_alignment`).
 Both bones together fix the frame well: the condyles, the plateau and both shafts leave no
-near-symmetry for a wrong start to fit as well (on the 16-subject phantom the knee alignment was
-0.7-6.3° from the true knee rotation, mean 2.6°, where the identity was 4.8-15.5° from it). Every
+near-symmetry for a wrong start to fit as well (on the 16-subject phantom a prototype on the full FB + TB
+meshes was 0.7-6.3° from the true knee rotation, mean 2.6°, where the identity was 4.8-15.5° from it). Every
 structure's ICP then starts from that rotation, centroids aligned, exactly as the plain ICP starts
 from the identity; the 60° cap is measured from it. Principal axes, ICP steps and scores are all
 equivariant, so the knee alignment, and everything started from it, moves with the scan
