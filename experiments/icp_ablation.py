@@ -66,6 +66,7 @@ if str(ROOT) not in sys.path:
 
 from kneefm.correspondence import icp as kicp  # noqa: E402
 from kneefm.geometry import sampling  # noqa: E402
+from kneefm.linalg import axis_angle_rotation  # noqa: E402
 
 STRUCTURES = ("FB", "TB", "FC", "TCM", "TCL")
 LABELS = {"FB": 1, "FC": 2, "TB": 3, "TCM": 4, "TCL": 5}
@@ -231,10 +232,7 @@ def random_motion(rng, max_deg: float, max_mm: float, center) -> np.ndarray:
     """4×4 rotation of U(max_deg/2, max_deg) degrees about a random axis through ``center``, then a
     translation of up to ``max_mm``."""
     axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    a = np.deg2rad(rng.uniform(max_deg / 2, max_deg))
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    R = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    R = axis_angle_rotation(axis, np.deg2rad(rng.uniform(max_deg / 2, max_deg)))
     t = rng.normal(size=3)
     t *= rng.uniform(0, max_mm) / np.linalg.norm(t)
     M = np.eye(4)

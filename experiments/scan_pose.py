@@ -41,6 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from kneefm.linalg import axis_angle_rotation  # noqa: E402
+
 LABELS = {"FB": 1, "FC": 2, "TB": 3, "TCM": 4, "TCL": 5}
 VARIANTS = ("original", "rotated", "mirrored", "oblique")
 #: name -> (matcher name, matcher params)
@@ -54,11 +56,8 @@ METHODS = {
 
 
 def rotation(axis, degrees: float) -> np.ndarray:
-    """(3, 3) rotation by ``degrees`` about ``axis`` (Rodrigues)."""
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    a = np.deg2rad(degrees)
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
+    """(3, 3) rotation by ``degrees`` about ``axis``."""
+    return axis_angle_rotation(axis, np.deg2rad(degrees))
 
 
 def about(R: np.ndarray, centre: np.ndarray) -> np.ndarray:

@@ -24,3 +24,19 @@ def thin_svd(K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         import scipy.linalg
 
         return scipy.linalg.svd(K, full_matrices=False, lapack_driver="gesvd")
+
+
+def axis_angle_rotation(axis, angle_rad: float) -> np.ndarray:
+    """Rotation ``(3, 3)`` by ``angle_rad`` about ``axis`` (normalised here), by Rodrigues' formula
+    ``R = I + sin(a) K + (1 - cos(a)) K²``, ``K`` the cross-product matrix of the unit axis."""
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * K + (1 - np.cos(angle_rad)) * K @ K
+
+
+def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
+    """A rotation ``(3, 3)`` about a uniformly random axis by an angle uniform in ``[0, max_deg]``
+    (draws: ``rng.normal(size=3)``, then ``rng.uniform``)."""
+    axis = rng.normal(size=3)
+    return axis_angle_rotation(axis, np.radians(rng.uniform(0.0, max_deg)))

@@ -37,3 +37,15 @@ def test_non_finite_input_still_fails():
     K[1, 2] = np.nan
     with pytest.raises(np.linalg.LinAlgError):
         thin_svd(K)
+
+
+def test_axis_angle_rotation_is_rodrigues_and_random_rotation_is_bounded():
+    from kneefm.linalg import axis_angle_rotation, random_rotation
+
+    R = axis_angle_rotation([0.0, 0.0, 2.0], np.pi / 2)            # a quarter turn about z
+    np.testing.assert_allclose(R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        Q = random_rotation(rng, 30.0)
+        np.testing.assert_allclose(Q @ Q.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(Q) > 0 and np.degrees(np.arccos((np.trace(Q) - 1) / 2)) <= 30.0 + 1e-9

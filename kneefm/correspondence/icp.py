@@ -128,6 +128,7 @@ from scipy.spatial import cKDTree
 
 from kneefm.errors import KneeFMError
 from kneefm.geometry.sampling import farthest_point_indices
+from kneefm.linalg import axis_angle_rotation
 
 
 @dataclass
@@ -370,9 +371,7 @@ def rotation_grid(angles_deg) -> list[np.ndarray]:
     for angle in angles_deg:
         for axis in _GRID_AXES:
             for sign in (1.0, -1.0):
-                a = np.deg2rad(sign * float(angle))
-                K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-                out.append(np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K)
+                out.append(axis_angle_rotation(axis, np.deg2rad(sign * float(angle))))
     return out
 
 

@@ -40,6 +40,7 @@ from torch.utils.data import DataLoader, Dataset
 from kneefm.correspondence.matchers import ProcrustesMatcher
 from kneefm.correspondence.pseudo_gt import icp_pseudo_ground_truth, training_pairs
 from kneefm.errors import KneeFMError
+from kneefm.linalg import random_rotation
 from kneefm.models.deep_fmap import (DEFAULT_PRIOR, INPUT_WIDTHS, DeepFMapMatcher, DeepFMapNet, DeepShape,
                                      TemplateFrame, check_inputs, diffusion_operators_of, feature_pointmap,
                                      input_width, invert_rigid, shape_inputs, unsupervised_pair_loss)
@@ -54,15 +55,6 @@ from kneefm.runs.fmnet import StructureMatchers, training_subjects
 log = logging.getLogger(__name__)
 LOSSES = ("unsupervised", "soft_error", "both")
 MATCHER_CONFIG_KEY = "kneefm_deep_fmap_matcher"
-
-
-def random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
-    """A rotation about a uniformly random axis by an angle uniform in ``[0, max_deg]``."""
-    axis = rng.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    a = np.radians(rng.uniform(0.0, max_deg))
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * K @ K
 
 
 def rotate_inputs(inputs: torch.Tensor, names, R: np.ndarray) -> torch.Tensor:

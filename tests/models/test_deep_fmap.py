@@ -122,7 +122,8 @@ def test_test_time_adaptation_lowers_the_pair_loss_and_leaves_the_network_unchan
 
 
 def test_rotated_inputs_rotate_only_the_extrinsic_blocks(surface):
-    from kneefm.runs.deep_fmap import random_rotation, rotate_inputs
+    from kneefm.linalg import random_rotation
+    from kneefm.runs.deep_fmap import rotate_inputs
 
     T = surface[0]
     x = torch.as_tensor(shape_inputs(T, np.eye(4), TemplateFrame.of(T), INPUTS))

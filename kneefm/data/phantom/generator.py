@@ -27,6 +27,7 @@ import numpy as np
 from kneefm.cache import atomic_save_npz, atomic_write_text
 from kneefm.data.io import write_label_map
 from kneefm.errors import KneeFMError
+from kneefm.linalg import random_rotation
 
 from .autoseg import simulate_autoseg
 from .autoseg_model import AUTOSEG_PRESETS
@@ -157,12 +158,7 @@ class PhantomConfig:
         ``image_center`` by the subject's own grid rotation when ``grid_rotation_deg > 0``."""
         if self.grid_rotation_deg == 0:
             return self.affine
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, index, 2]))
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        angle = np.deg2rad(rng.uniform(0.0, self.grid_rotation_deg))
-        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-        R = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+        R = random_rotation(np.random.default_rng(np.random.SeedSequence([self.seed, index, 2])), self.grid_rotation_deg)
         turn = np.eye(4)
         centre = np.asarray(self.image_center)
         turn[:3, :3], turn[:3, 3] = R, centre - R @ centre
