@@ -275,6 +275,11 @@ class LabelMapFolder:
         """Whether the structure is a plate split from one tibial-cartilage label."""
         return self.split_tibial_cartilage is not None and structure in ("TCM", "TCL")
 
+    def has_structure(self, subject_id: str, structure: str) -> bool:
+        """Whether ``structure`` can be read for the subject: a label value is configured for it
+        (whether the map holds that label is checked when it is read)."""
+        return self._label_of(structure) is not None
+
     def _label_of(self, structure: str) -> int | None:
         """The label value a structure is read from (the tibial label for split plates)."""
         return self.split_tibial_cartilage if self._is_split(structure) else self.labels.get(structure)

@@ -163,6 +163,10 @@ class MeshFolder(LabelMapFolder):
         return [next(iter(self.meshes[i].values())) for i in ids], ids
 
     # -- surfaces ---------------------------------------------------------------------------
+    def has_structure(self, subject_id: str, structure: str) -> bool:
+        """Whether the subject has a mesh file of ``structure``."""
+        return structure in self.meshes.get(subject_id, {})
+
     def mesh_path(self, subject_id: str, structure: str) -> str:
         """The subject's mesh file of ``structure``."""
         self.subject(subject_id)

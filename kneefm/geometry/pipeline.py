@@ -75,13 +75,10 @@ def compute_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
 
 
 def has_anchor_bones(dataset, subject_id: str) -> bool:
-    """Whether the subject has every :data:`~kneefm.geometry.knee_anchor.ANCHOR_STRUCTURES`: a mesh
-    file of each (a dataset of surfaces), or a configured label value for each (label maps)."""
-    meshes = getattr(dataset, "meshes", None)
-    if getattr(dataset, "surface", None) is not None and meshes is not None:
-        return all(s in meshes.get(subject_id, {}) for s in ANCHOR_STRUCTURES)
-    labels = getattr(dataset, "labels", None) or {}
-    return all(labels.get(s) is not None for s in ANCHOR_STRUCTURES)
+    """Whether the subject has every :data:`~kneefm.geometry.knee_anchor.ANCHOR_STRUCTURES`
+    (``dataset.has_structure``: a mesh file of each, or a configured label value for each)."""
+    has = getattr(dataset, "has_structure", None)
+    return has is not None and all(has(subject_id, s) for s in ANCHOR_STRUCTURES)
 
 
 def compute_anchor(dataset, subject_id: str, read: Callable[[], object] | None = None) -> np.ndarray | None:
