@@ -50,7 +50,7 @@ from kneefm.models.unsupervised_losses import UnsupervisedFMapLoss
 from kneefm.parallel import parallel_map
 from kneefm.progress import progress
 from kneefm.runs.datasets import ground_truth_for
-from kneefm.runs.fmnet import StructureMatchers, training_subjects
+from kneefm.runs.fmnet import StructureMatchers, release_training_data, training_subjects
 
 log = logging.getLogger(__name__)
 LOSSES = ("unsupervised", "soft_error", "both")
@@ -313,4 +313,6 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
             state = torch.load(best, map_location="cpu", weights_only=False)["state_dict"]
             module.load_state_dict(state)
         matchers[structure] = matcher_from_config(module.net, config, shot_fn)
+        del trainer, module, callbacks, train_shapes, val_shapes, deep, soft, shots
+        release_training_data()
     return StructureMatchers(matchers)

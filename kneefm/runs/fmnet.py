@@ -16,6 +16,7 @@ Caches (content-keyed, atomic): ICP pseudo-ground-truth maps and anchor geodesic
 
 from __future__ import annotations
 
+import gc
 import logging
 from pathlib import Path
 
@@ -165,7 +166,21 @@ def train_fmnet_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -
             module = FMNetModule.load_from_checkpoint(best, weights_only=False)
         fm_params = OmegaConf.to_container(cfg.method.params, resolve=True)
         matchers[structure] = FMNetMatcher(module.net.cpu(), **fm_params)
+        del trainer, module, datamodule, callbacks
+        release_training_data()
     return StructureMatchers(matchers)
+
+
+def release_training_data() -> None:
+    """Free the finished structure's training data before the next structure's is built.
+
+    A Lightning ``Trainer`` and its connectors reference each other, so a trainer that is no
+    longer used (with its data module: the anchor geodesics, descriptors and pseudo-ground-truth of
+    every training shape, ~0.9 GB per structure at 50 subjects) is freed only by a full garbage
+    collection, which Python runs rarely once a run holds many long-lived objects: without this
+    call a ``structure=all`` run kept all five structures' training data to its end (measured: the
+    run's memory grew by 0.5-0.9 GB per structure at n = 30). Call it after dropping the names."""
+    gc.collect()
 
 
 class StructureMatchers:
