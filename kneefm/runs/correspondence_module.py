@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 import pytorch_lightning as pl
 
+from kneefm.descriptors.store import resolve_descriptor
 from kneefm.correspondence.surface_points import registration_quality
 from kneefm.evaluation.correspondence_error import (correspondence_errors, gt_fmap_floor, pck_curve,
                                                     summarise_errors)
@@ -63,7 +64,9 @@ def match_subject(matcher, template: dict, subject: dict, ground_truth=None,
                   ids: tuple[str, str] | None = None) -> dict[str, tuple]:
     """Match the template to one subject for every structure and score it (a task for workers).
 
-    ``template`` / ``subject``: ``{structure: (Shape, descriptor or None)}``; with
+    ``template`` / ``subject``: ``{structure: (Shape, descriptor)}``, the descriptor an array, a
+    :class:`~kneefm.descriptors.store.DescriptorRef` to its cache file (read here, in the worker) or
+    None; with
     ``ground_truth`` (``map_points``) and ``ids = (template_id, subject_id)`` the maps are also
     scored by :func:`~kneefm.evaluation.correspondence_error.correspondence_errors` (outside the
     timed part). Returns ``{structure: (t2s (n_T,) int64, seconds, MatchResult, errors or None)}``.
@@ -73,6 +76,7 @@ def match_subject(matcher, template: dict, subject: dict, ground_truth=None,
     out = {}
     for structure, (t_shape, t_desc) in template.items():
         s_shape, s_desc = subject[structure]
+        t_desc, s_desc = resolve_descriptor(t_desc, t_shape), resolve_descriptor(s_desc, s_shape)
         start = time.perf_counter()
         result = matcher.match(t_shape, s_shape, t_desc, s_desc)
         seconds = time.perf_counter() - start
@@ -80,6 +84,15 @@ def match_subject(matcher, template: dict, subject: dict, ground_truth=None,
         out[structure] = (t2s, seconds, result,
                           score_map(t2s, t_shape, s_shape, ground_truth, ids, result.registered_points(s_shape)))
     return out
+
+
+def descriptor_source(descriptors, key: tuple[str, str]):
+    """What a matching task is given for ``key``: a reference to the cached descriptor
+    (:meth:`~kneefm.descriptors.store.DescriptorStore.source`), the array, or None (no descriptors)."""
+    if key not in descriptors:
+        return None
+    source = getattr(descriptors, "source", None)
+    return source(key) if source is not None else descriptors[key]
 
 
 def score_map(t2s: np.ndarray, template, subject, ground_truth, ids, points=None) -> dict | None:
@@ -148,7 +161,7 @@ class CorrespondenceModule(pl.LightningModule):
         dm = self.data
 
         def side(sid):
-            return {s: (dm.shapes[(sid, s)], dm.descriptors.get((sid, s))) for s in structures}
+            return {s: (dm.shapes[(sid, s)], descriptor_source(dm.descriptors, (sid, s))) for s in structures}
 
         return side(dm.template_id), side(subject_id)
 
