@@ -39,6 +39,7 @@ from kneefm.geometry.knee_anchor import (ANCHOR_N_POINTS, ANCHOR_SPACING_MM, ANC
                                          anchor_points_from_masks, anchor_points_from_surfaces)
 from kneefm.geometry.meshing import MeshingParams, mask_to_mesh
 from kneefm.geometry.shape import Shape
+from kneefm.geometry.shape_store import ShapeStore
 from kneefm.progress import progress
 
 log = logging.getLogger(__name__)
@@ -54,6 +55,11 @@ class ShapeParams:
 
 def _shape_key(dataset, subject_id: str, structure: str, params: ShapeParams) -> str:
     return content_hash(*dataset.source_key(subject_id, structure), asdict(params))
+
+
+def _shape_stem(dataset, subject_id: str, structure: str, params: ShapeParams) -> str:
+    """The shape's cache file name without ``.npz`` (module docstring)."""
+    return f"shape_{structure}_{_shape_key(dataset, subject_id, structure, params)}"
 
 
 def compute_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
@@ -122,9 +128,8 @@ def prepare_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
                   anchor: Callable[[], np.ndarray | None] | None = None) -> Shape:
     """One shape, from the cache when it is there, with its subject's anchor points (``read``: see
     :func:`compute_shape`; ``anchor``: returns them, default :func:`prepare_anchor`)."""
-    key = _shape_key(dataset, subject_id, structure, params)
     arrays = cached_npz(
-        Path(cache_dir) / "shapes" if cache_dir else None, f"shape_{structure}_{key}",
+        Path(cache_dir) / "shapes" if cache_dir else None, _shape_stem(dataset, subject_id, structure, params),
         lambda: compute_shape(dataset, subject_id, structure, params, read).to_arrays(),
         required=("verts", "faces", "evecs", "evals", "vertex_areas", "normals"))
     shape = Shape.from_arrays(arrays)
@@ -158,3 +163,33 @@ def prepare_shapes(dataset, subject_ids: list[str], structures: tuple[str, ...],
                                                          total=len(subject_ids))):
         shapes.update({(sid, s): shape for s, shape in zip(structures, subject_shapes)})
     return shapes
+
+
+def _subject_shape_files(dataset, subject_id: str, structures: tuple[str, ...], params: ShapeParams,
+                         cache_dir: str | Path) -> tuple[list[Path], np.ndarray | None]:
+    """A worker's task for :func:`prepare_shape_store`: the subject's shapes made (or found) in the
+    cache; returns their files and the subject's anchor, not the shapes."""
+    shapes = prepare_subject_shapes(dataset, subject_id, structures, params, cache_dir)
+    files = [Path(cache_dir) / "shapes" / f"{_shape_stem(dataset, subject_id, s, params)}.npz" for s in structures]
+    return files, shapes[0].anchor if shapes else None
+
+
+def prepare_shape_store(dataset, subject_ids: list[str], structures: tuple[str, ...], params: ShapeParams,
+                        cache_dir: str | Path | None = None, n_jobs: int = 1, keep: int = 32) -> ShapeStore:
+    """:func:`prepare_shapes` for a whole cohort: the same shapes behind a
+    :class:`~kneefm.geometry.shape_store.ShapeStore` that reads each from its cache file when asked
+    for (keeping ``keep`` loaded) instead of holding all of them; without ``cache_dir``, one that
+    holds them."""
+    if cache_dir is None:
+        return ShapeStore(shapes=prepare_shapes(dataset, subject_ids, structures, params, None, n_jobs), keep=keep)
+    from kneefm.parallel import parallel_map
+
+    structures = tuple(structures)
+    results = parallel_map(_subject_shape_files,
+                           ((dataset, sid, structures, params, cache_dir) for sid in subject_ids), n_jobs)
+    files, anchors = {}, {}
+    for sid, (paths, anchor) in zip(subject_ids, progress(results, f"shapes {','.join(structures)}",
+                                                          total=len(subject_ids))):
+        files.update({(sid, s): path for s, path in zip(structures, paths)})
+        anchors[sid] = anchor
+    return ShapeStore(files=files, anchors=anchors, keep=keep)

@@ -6,13 +6,14 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pytorch_lightning as pl
 from torch.utils.data import DataLoader
 
 from kneefm.data.folder import LabelMapFolder
-from kneefm.geometry.pipeline import ShapeParams, prepare_shapes
+from kneefm.descriptors.store import DescriptorStore
+from kneefm.geometry.pipeline import ShapeParams, prepare_shape_store
 from kneefm.geometry.shape import Shape
+from kneefm.geometry.shape_store import ShapeStore
 from kneefm.runs.template import choose_template
 
 log = logging.getLogger(__name__)
@@ -44,8 +45,9 @@ class ShapeDataModule(pl.LightningDataModule):
         self.cache_dir = cache_dir
         self.n_jobs = n_jobs
         self.requested_template = template
-        self.shapes: dict[tuple[str, str], Shape] = {}
-        self.descriptors: dict[tuple[str, str], np.ndarray] = {}
+        self.shapes: ShapeStore | dict[tuple[str, str], Shape] = {}
+        # (subject, structure) -> (n, d) float32; read from the cache on demand (DescriptorStore)
+        self.descriptors: DescriptorStore | dict = {}
         self.template_id: str | None = None
 
     def choose_template(self) -> str:
@@ -59,10 +61,13 @@ class ShapeDataModule(pl.LightningDataModule):
         if self.shapes:
             return
         self.choose_template()
-        self.shapes = prepare_shapes(self.dataset, self.dataset.ids, self.structures, self.shape_params,
-                                     self.cache_dir, n_jobs=self.n_jobs)
+        # read back from the cache on demand (ShapeStore): a cohort's shapes are GBs
+        self.shapes = prepare_shape_store(self.dataset, self.dataset.ids, self.structures, self.shape_params,
+                                          self.cache_dir, n_jobs=self.n_jobs)
         if self.descriptor.name:
-            self.descriptors = compute_descriptors(self.shapes, self.descriptor, self.cache_dir, self.n_jobs)
+            cache = Path(self.cache_dir) / "descriptors" if self.cache_dir else None
+            self.descriptors = DescriptorStore.compute(self.shapes, self.descriptor.name, self.descriptor.params,
+                                                       cache, self.n_jobs)
 
     @property
     def subject_ids(self) -> list[str]:
@@ -70,19 +75,3 @@ class ShapeDataModule(pl.LightningDataModule):
 
     def test_dataloader(self) -> DataLoader:
         return DataLoader(self.subject_ids, batch_size=None, shuffle=False, collate_fn=lambda x: x)
-
-
-def compute_descriptors(shapes: dict[tuple[str, str], Shape], spec: DescriptorSpec,
-                        cache_dir: str | Path | None, n_jobs: int = 1) -> dict[tuple[str, str], np.ndarray]:
-    """Descriptors of every shape, cached on disk, in parallel."""
-    from functools import partial
-
-    from kneefm.descriptors import compute_descriptor
-    from kneefm.parallel import parallel_map
-    from kneefm.progress import progress
-
-    cache = Path(cache_dir) / "descriptors" if cache_dir else None
-    keys = list(shapes)
-    describe = partial(compute_descriptor, cache_dir=cache, **spec.params)
-    results = parallel_map(describe, ((spec.name, shapes[k]) for k in keys), n_jobs)
-    return dict(zip(keys, progress(results, f"descriptors {spec.name}", total=len(keys))))
