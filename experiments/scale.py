@@ -3,6 +3,7 @@
     python experiments/scale.py                                   # n = 60 120 250 507, FMNet, structure=all
     python experiments/scale.py --n 60 120 --overrides trainer.max_steps=100
     python experiments/scale.py --n 6 8 --overrides shape.target_faces=1500 ...   # a smoke test
+    python experiments/scale.py --n 507 --merge          # add a size to an earlier report (same settings)
 
 For every n: ``train.py method=fmnet structure=all data.n_subjects=<n> n_jobs=<--n-jobs>`` (plus
 ``--overrides``) as a subprocess, with a cold cache and fresh log folder (``<workdir>/n<n>/``;
@@ -182,6 +183,21 @@ def run_one(n: int, args) -> dict:
     return out
 
 
+def earlier_runs(path: Path, args) -> list[dict]:
+    """The runs of an earlier ``scale.json`` for ``--merge``; none if there is no such file. A
+    report of another method, structure, worker count or overrides is refused: its costs are not
+    comparable."""
+    if not path.is_file():
+        return []
+    report = json.loads(path.read_text())
+    mine = {"method": args.method, "structure": args.structure, "n_jobs": args.n_jobs, "overrides": args.overrides}
+    theirs = {k: report.get(k) for k in mine}
+    if theirs != mine:
+        raise SystemExit(f"--merge: {path} was measured with {theirs}, this invocation is {mine}; "
+                         "use another --out")
+    return list(report["runs"])
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(prog="experiments/scale.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -195,11 +211,16 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--sample-s", type=float, default=0.5, help="memory sampling interval (s)")
     p.add_argument("--timeout-s", type=float, default=None, help="stop a run after this many seconds")
     p.add_argument("--omp-threads", type=int, default=None, help="OMP_NUM_THREADS of the run (default: unset)")
+    p.add_argument("--merge", action="store_true",
+                   help="keep the runs of <out>/scale.json at other n (same method, structure, n_jobs and "
+                        "overrides): sizes can be measured one invocation at a time")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     args.workdir = args.workdir or str(out / "work")
-    runs = [run_one(n, args) for n in sorted(set(args.n))]
+    kept = earlier_runs(out / "scale.json", args) if args.merge else []
+    new_runs = [run_one(n, args) for n in sorted(set(args.n))]
+    runs = sorted([r for r in kept if r["n"] not in set(args.n)] + new_runs, key=lambda r: r["n"])
     ok = [r for r in runs if r["returncode"] == 0]
     slopes = fit_slopes(ok)
     report = {"method": args.method, "structure": args.structure, "n_jobs": args.n_jobs, "overrides": args.overrides,

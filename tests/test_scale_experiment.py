@@ -175,3 +175,16 @@ def test_benchmark_reference_icp_recovers_a_known_rigid_motion():
     t2s = plain_open3d_icp(SimpleNamespace(verts=verts), SimpleNamespace(verts=moved))
     assert t2s.dtype == np.int64 and t2s.shape == (len(verts),)
     assert np.mean(perm[t2s] == np.arange(len(verts))) > 0.99
+
+
+def test_merge_keeps_earlier_sizes_and_refuses_other_settings(tmp_path):
+    from types import SimpleNamespace
+
+    args = SimpleNamespace(method="fmnet", structure="all", n_jobs=2, overrides=["trainer.max_steps=10"])
+    path = tmp_path / "scale.json"
+    assert scale.earlier_runs(path, args) == []                               # nothing yet
+    path.write_text(json.dumps({"method": "fmnet", "structure": "all", "n_jobs": 2,
+                                "overrides": ["trainer.max_steps=10"], "runs": [{"n": 30}, {"n": 60}]}))
+    assert [r["n"] for r in scale.earlier_runs(path, args)] == [30, 60]
+    with pytest.raises(SystemExit, match="was measured with"):
+        scale.earlier_runs(path, SimpleNamespace(**{**vars(args), "n_jobs": 1}))
