@@ -100,13 +100,29 @@ def align_to_model(model: ShapeModel, shapes: np.ndarray) -> np.ndarray:
 
 
 def reconstructions(model: ShapeModel, shapes: np.ndarray, n_modes=None, align: bool = True):
-    """Yield ``(m, reconstructions (K, n, 3), targets (K, n, 3))`` with the first m modes (Eq. 10-11)."""
+    """Yield ``(m, reconstructions (K, n, 3), targets (K, n, 3))`` with the first m modes (Eq. 10-11).
+
+    ``rec_m = mean + P[:, :m] b[:, :m]`` is built incrementally along ascending mode counts,
+    ``rec_m = rec_m' + P[:, m':m] b[:, m':m]``, so all of 1..c cost O(c K n) instead of the
+    O(c^2 K n) of one :meth:`~kneefm.ssm.model.ShapeModel.instance` per count (507 subjects:
+    c ~ 350 modes, minutes). Equal to ``instance`` up to float rounding (summation order). The
+    yielded array is reused by the next count: copy it to keep it.
+    """
     y = _check_shapes(model, shapes, "shapes")
     if align:
         y = align_to_model(model, y)
     b = model.project(y)
+    flat = np.broadcast_to(model.mean, (len(y), model.mean.size)).copy()      # (K, 3n): rec_0
+    done = 0
     for m in _mode_counts(model, n_modes):
-        yield int(m), model.instance(b[:, :m]) if m else np.broadcast_to(model.mean.reshape(-1, 3), y.shape), y
+        m = int(m)
+        if m < done:                                  # counts out of order: start again from the mean
+            flat[:] = model.mean
+            done = 0
+        if m > done:
+            flat += b[:, done:m] @ model.modes[:, done:m].T
+            done = m
+        yield m, flat.reshape(len(y), model.n_points, 3), y
 
 
 def generalisation(model: ShapeModel, shapes: np.ndarray, n_modes=None, align: bool = True,

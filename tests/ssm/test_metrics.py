@@ -120,3 +120,21 @@ def test_spatial_groups_partition_and_the_group_bound_holds(rng):
     smooth = _planar(pts[None] * 1.01 + 0.3)
     assert _norm_sums(_group_sums(smooth, (order, starts)), _group_sums(b, (order, starts)))[0] == pytest.approx(
         _norm_sums(smooth, b)[0], rel=0.05)
+
+
+def test_incremental_reconstructions_equal_one_instance_per_mode_count(rng):
+    """reconstructions() adds modes along the counts; each equals mean + P[:, :m] b[:, :m] (ShapeModel.instance),
+    for ascending counts, counts out of order and repeated, and m = 0 (the mean)."""
+    from kneefm.ssm.metrics import reconstructions
+
+    n_points, c = 30, 12
+    modes, _ = np.linalg.qr(rng.normal(size=(3 * n_points, c)))
+    model = ShapeModel(rng.normal(size=3 * n_points), modes, np.linspace(5, 1, c), {"A": slice(0, n_points)},
+                       total_variance=40.0)
+    shapes = rng.normal(size=(7, n_points, 3))
+    b = model.project(shapes)
+    for counts in ([0, 1, 2, 3, 7, 12], [5, 2, 2, 9, 0, 12]):
+        for m, rec, tgt in reconstructions(model, shapes, counts, align=False):
+            expected = model.instance(b[:, :m]) if m else np.broadcast_to(model.mean.reshape(-1, 3), shapes.shape)
+            np.testing.assert_allclose(rec, expected, atol=1e-12)
+            np.testing.assert_array_equal(tgt, shapes)
