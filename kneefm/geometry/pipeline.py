@@ -39,7 +39,7 @@ from kneefm.geometry.knee_anchor import (ANCHOR_N_POINTS, ANCHOR_SPACING_MM, ANC
                                          anchor_points_from_masks, anchor_points_from_surfaces)
 from kneefm.geometry.meshing import MeshingParams, mask_to_mesh
 from kneefm.geometry.shape import Shape
-from kneefm.geometry.shape_store import ShapeStore
+from kneefm.geometry.shape_store import SHAPE_ARRAYS, ShapeStore
 from kneefm.progress import progress
 
 log = logging.getLogger(__name__)
@@ -131,7 +131,7 @@ def prepare_shape(dataset, subject_id: str, structure: str, params: ShapeParams,
     arrays = cached_npz(
         Path(cache_dir) / "shapes" if cache_dir else None, _shape_stem(dataset, subject_id, structure, params),
         lambda: compute_shape(dataset, subject_id, structure, params, read).to_arrays(),
-        required=("verts", "faces", "evecs", "evals", "vertex_areas", "normals"))
+        required=SHAPE_ARRAYS)
     shape = Shape.from_arrays(arrays)
     shape.subject_id, shape.structure = subject_id, structure
     shape.anchor = prepare_anchor(dataset, subject_id, cache_dir, read) if anchor is None else anchor()

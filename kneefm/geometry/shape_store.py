@@ -69,11 +69,16 @@ class ShapeStore(Mapping):
         shape.anchor = self.anchors.get(subject_id)
         return shape
 
+    @property
+    def _entries(self) -> dict:
+        """The keys' dict: the files, or the held shapes."""
+        return self.files if self.files is not None else self.held
+
     def __iter__(self) -> Iterator[Key]:
-        return iter(self.files if self.files is not None else self.held)
+        return iter(self._entries)
 
     def __len__(self) -> int:
-        return len(self.files if self.files is not None else self.held)
+        return len(self._entries)
 
     def __contains__(self, key: object) -> bool:
-        return key in (self.files if self.files is not None else self.held)
+        return key in self._entries
