@@ -15,11 +15,25 @@ fi
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 stamp="$VENV/.kneefm-installed"
 want="$(sha256sum pyproject.toml | cut -c1-16)"
+# A large wheel (Open3D is 400 MB) can lose its connection half-way: pip resumes it, and the
+# whole install is tried again up to three times before set-up gives up.
+pip_install() {
+  local attempt
+  for attempt in 1 2 3; do
+    if "$VENV/bin/pip" install -q --retries 10 --timeout 60 $RESUME "$@"; then return 0; fi
+    echo "pip install $* failed (attempt $attempt of 3)" >&2
+    sleep $((attempt * 10))
+  done
+  return 1
+}
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  "$VENV/bin/pip" install -q --upgrade pip
+  RESUME=""
+  pip_install --upgrade pip
+  # pip >= 25.1 resumes an interrupted download; older pips do not know the flag
+  if "$VENV/bin/pip" install --help | grep -q -- '--resume-retries'; then RESUME="--resume-retries 20"; fi
   # torch first: the CPU wheel; a bare `torch` requirement would pull multi-GB CUDA builds
-  "$VENV/bin/pip" install -q "torch==2.13.0"
-  "$VENV/bin/pip" install -q -e ".[dev]"
+  pip_install "torch==2.13.0"
+  pip_install -e ".[dev]"
   echo "$want" > "$stamp"
 fi
 "$VENV/bin/python" -c "import kneefm, open3d, torch, torch_geometric, pytorch_lightning, hydra" \
