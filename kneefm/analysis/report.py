@@ -25,7 +25,7 @@ Steps (the paper's Sec. 2.2 and experiment 4.1):
    (m = 1..c); specificity ``S(m)`` at a few mode counts (``specificity.n_modes`` that are <= c,
    and c) — see :mod:`kneefm.ssm.metrics` for the formulas.
 5. Configured fit. Each test shape is reconstructed at the kept number of modes by
-   ``fit_shape(model, aligned, reg_weight=fit.reg_weight, form=fit.form)`` (exact, hence equal
+   ``fit_shapes(model, aligned_test, reg_weight=fit.reg_weight, form=fit.form)`` (exact, hence equal
    to ``G(c)``, when reg_weight = 0). A scheme's reconstruction takes each structure's rows from
    the part that models it. Reported: mean vertex distance per subject, per structure and pooled.
 6. Dice (``dice``). The reconstruction is mapped back to the subject's world frame, voxelised on
@@ -53,7 +53,7 @@ import numpy as np
 from kneefm.analysis.reconstruction_dice import TruthMasks, reconstruction_dice
 from kneefm.analysis.params import ModelSpec, SSMParams
 from kneefm.errors import KneeFMError
-from kneefm.ssm import (RegisteredSet, ShapeModel, build_models, compactness, fit_shape, generalisation,
+from kneefm.ssm import (RegisteredSet, ShapeModel, build_models, compactness, fit_shapes, generalisation,
                         generalized_procrustes, procrustes_align, specificity, structure_correlations)
 from kneefm.ssm.metrics import paired_distance
 from kneefm.ssm.multi_structure import PDM_NAME
@@ -178,8 +178,8 @@ def evaluate_part(model: ShapeModel, part: str, structures, aligned_train: np.nd
                              distance=params.distance, structures=names)
         entry["generalisation"] = {"n_modes": gen["n_modes"].tolist(), "mm": _floats(gen["distance"]),
                                    "per_subject_mm": np.asarray(gen["per_shape"]).tolist()}
-        fitted = np.stack([fit_shape(model, y, reg_weight=params.fit_reg_weight, form=params.fit_form).points
-                           for y in aligned_test])
+        fitted = np.stack([fit.points for fit in fit_shapes(model, aligned_test, reg_weight=params.fit_reg_weight,
+                                                            form=params.fit_form)])
         d = paired_distance(fitted[:, rows], aligned_test[:, rows], params.distance)
         entry["fit"] = {"n_modes": int(c), "generalisation_mm": float(d.mean()), "per_subject_mm": _floats(d)}
     t1 = time.perf_counter()

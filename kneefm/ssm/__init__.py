@@ -5,7 +5,7 @@ Plain numpy / scipy; no Lightning or Hydra here.
 """
 
 from kneefm.ssm.cca import canonical_correlations, structure_correlations
-from kneefm.ssm.fitting import fit_pose_and_shape, fit_shape, map_coefficients
+from kneefm.ssm.fitting import fit_pose_and_shape, fit_shape, fit_shapes, map_coefficients
 from kneefm.ssm.gpa import generalized_procrustes, generalized_procrustes_per_structure, procrustes_align
 from kneefm.ssm.metrics import compactness, generalisation, specificity
 from kneefm.ssm.model import ShapeModel
@@ -17,6 +17,6 @@ from kneefm.ssm.rpca import principal_component_pursuit, robust_pca
 __all__ = [
     "RegisteredSet", "ShapeModel", "build_models", "weighted_model", "canonical_correlations",
     "structure_correlations", "compactness", "generalisation", "specificity", "fit_pose_and_shape",
-    "fit_shape", "map_coefficients", "generalized_procrustes", "generalized_procrustes_per_structure",
+    "fit_shape", "fit_shapes", "map_coefficients", "generalized_procrustes", "generalized_procrustes_per_structure",
     "procrustes_align", "pca", "principal_component_pursuit", "robust_pca",
 ]

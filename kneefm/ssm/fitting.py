@@ -67,15 +67,21 @@ class PoseShapeFit:
     observed: tuple[str, ...] = ()  # structures that were fitted
 
 
+def _observed_names(model: ShapeModel, observed) -> list[str]:
+    """Structure names of ``observed`` (a name, names, or None = all of the model's)."""
+    names = model.structures if observed is None else ([observed] if isinstance(observed, str) else list(observed))
+    if not names:
+        raise KneeFMError("at least one structure must be observed")
+    return list(names)
+
+
 def observed_points(model: ShapeModel, target: np.ndarray, observed=None) -> tuple[np.ndarray, np.ndarray, list]:
     """The observed rows of a target: ``(y_obs (m, 3), model vertex rows (m,), structure names)``.
 
     ``target`` is either the full ``(n, 3)`` instance (the observed rows are picked out) or just
     the observed structures' points in model order. ``observed`` = structure name(s), None = all.
     """
-    names = model.structures if observed is None else ([observed] if isinstance(observed, str) else list(observed))
-    if not names:
-        raise KneeFMError("at least one structure must be observed")
+    names = _observed_names(model, observed)
     rows = model.vertex_rows(names)
     y = np.asarray(target, dtype=np.float64)
     if y.ndim != 2 or y.shape[1] != 3:
@@ -90,18 +96,28 @@ def observed_points(model: ShapeModel, target: np.ndarray, observed=None) -> tup
     return y, rows, names
 
 
+def observed_design(model: ShapeModel, observed, weighted: bool, n_modes: int | None):
+    """The target-independent half of the observed rows' linear system.
+
+    Shapes: -> a = sqrt(Omega) P_obs[:, :c] (3m, c), coordinate indices (3m,), sqrt(Omega) (3m,),
+    vertex rows (m,), c.
+    """
+    rows = model.vertex_rows(_observed_names(model, observed))
+    c = model.n_modes if n_modes is None else int(n_modes)
+    if not 1 <= c <= model.n_modes:
+        raise KneeFMError(f"n_modes must be in 1..{model.n_modes}, got {n_modes}")
+    idx = (3 * rows[:, None] + np.arange(3)).reshape(-1)
+    sw = np.sqrt(model.omega[idx]) if weighted else np.ones(len(idx))
+    return model.modes[idx, :c] * sw[:, None], idx, sw, rows, c
+
+
 def observed_system(model: ShapeModel, target: np.ndarray, observed, weighted: bool, n_modes: int | None):
     """Linear system of the observed rows: ``a = sqrt(Omega) P_obs[:, :c]``, ``z = sqrt(Omega)(y - mean)``.
 
     Shapes: -> a (3m, c), z (3m,), y (m, 3), rows (m,), c.
     """
     y, rows, _ = observed_points(model, target, observed)
-    c = model.n_modes if n_modes is None else int(n_modes)
-    if not 1 <= c <= model.n_modes:
-        raise KneeFMError(f"n_modes must be in 1..{model.n_modes}, got {n_modes}")
-    idx = (3 * rows[:, None] + np.arange(3)).reshape(-1)
-    sw = np.sqrt(model.omega[idx]) if weighted else np.ones(len(idx))
-    a = model.modes[idx, :c] * sw[:, None]
+    a, idx, sw, _, c = observed_design(model, observed, weighted, n_modes)
     z = (y.reshape(-1) - model.mean[idx]) * sw
     return a, z, y, rows, c
 
@@ -119,13 +135,16 @@ def paper_log_penalty(b: np.ndarray, eigenvalues: np.ndarray, reg_weight: float)
                  + 0.5 * np.sum(b ** 2 / lam))
 
 
-def least_squares_coefficients(a: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """``argmin_b ||a b - z||``: normal equations ``(a^T a) b = a^T z`` (Cholesky, O(m c^2)), falling
-    back to the SVD solution when ``a^T a`` is singular or badly conditioned (cond > 1e10).
+def least_squares_coefficients(a: np.ndarray, z: np.ndarray, ata: np.ndarray | None = None) -> np.ndarray:
+    """``argmin_b ||a b - z||`` for one right-hand side ``z`` (3m,) or many ``z`` (3m, N).
 
-    Shapes: a (3m, c), z (3m,) -> (c,).
+    Normal equations ``(a^T a) b = a^T z`` by one Cholesky factorisation (O(m c^2), shared by every
+    column of z), falling back to the minimum-norm SVD solution when ``a^T a`` is singular or
+    badly conditioned (cond > 1e10). ``ata``: ``a^T a`` when the caller already has it.
+
+    Shapes: a (3m, c), z (3m,) or (3m, N) -> (c,) or (c, N).
     """
-    ata = a.T @ a
+    ata = a.T @ a if ata is None else ata
     try:
         if np.linalg.cond(ata) < 1e10:
             from scipy.linalg import cho_factor, cho_solve
@@ -150,20 +169,65 @@ def fit_shape(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: 
               max_iter: int = 200) -> FitResult:
     """Fit coefficients to corresponded target points (exact, or regularised by LM; module docstring).
 
-    ``observed``: structure names present in ``target`` (None = all).
+    ``observed``: structure names present in ``target`` (None = all). Shapes: target (n, 3) or
+    (n_obs, 3) -> :class:`FitResult`. Many targets observed alike: :func:`fit_shapes`.
+    """
+    target = np.asarray(target, dtype=np.float64)
+    if target.ndim != 2:
+        raise KneeFMError(f"target must be (n, 3) points, got {target.shape}")
+    return fit_shapes(model, target[None], observed, reg_weight, form, weighted, n_modes, max_iter)[0]
+
+
+def fit_shapes(model: ShapeModel, targets: np.ndarray, observed=None, reg_weight: float = 0.0,
+               form: str = "map", weighted: bool = True, n_modes: int | None = None,
+               max_iter: int = 200) -> list[FitResult]:
+    """:func:`fit_shape` of N targets that observe the same structures, sharing the system matrix.
+
+    ``A`` and ``A^T A`` depend only on the model and the observed rows, so they are formed once:
+    the exact fit solves all N right-hand sides with one factorisation (a test set's exact fit
+    costs one ``A^T A``, O(m c^2), instead of N), and each regularised LM fit starts from the
+    shared ``A^T A``. Each result equals :func:`fit_shape` of that target alone.
+
+    Shapes: targets (N, n, 3) or (N, n_obs, 3) -> N :class:`FitResult`.
     """
     if reg_weight < 0:
         raise KneeFMError(f"reg_weight must be >= 0, got {reg_weight}")
     if form not in FORMS:
         raise KneeFMError(f"form must be one of {FORMS}, got {form!r}")
-    a, z, y, rows, c = observed_system(model, target, observed, weighted, n_modes)
+    targets = np.asarray(targets, dtype=np.float64)
+    if targets.ndim != 3:
+        raise KneeFMError(f"targets must be (N, n, 3) point sets, got {targets.shape}")
+    if len(targets) == 0:
+        return []
+    ys = np.stack([observed_points(model, t, observed)[0] for t in targets])  # (N, m, 3), checked
+    a, idx, sw, rows, c = observed_design(model, observed, weighted, n_modes)
+    z = ((ys.reshape(len(ys), -1) - model.mean[idx]) * sw).T         # (3m, N)
+    ata = a.T @ a
     if reg_weight == 0:
-        return _result(model, least_squares_coefficients(a, z), y, rows)
+        b = least_squares_coefficients(a, z, ata)                    # (c, N)
+        return [_result(model, b[:, i], ys[i], rows) for i in range(len(ys))]
     lam = model.eigenvalues[:c]
     if (lam <= 0).any():
         raise KneeFMError("regularised fitting needs positive eigenvalues")
-    ata, atz, ztz = a.T @ a, a.T @ z, float(z @ z)
+    if form == "paper":
+        log0 = paper_log_penalty(np.zeros(c), lam, reg_weight)
+        if log0 > 700:
+            raise KneeFMError(f"the paper's penalty w/g(b) overflows: log(w/g(0)) = {log0:.0f} > 700 with "
+                              f"{c} modes; use form='map' (the stable MAP equivalent) or fewer modes")
+    atz, ztz = a.T @ z, np.einsum("ij,ij->j", z, z)
+    out = []
+    for i in range(len(ys)):
+        res = levenberg_marquardt(_regularised_cost(ata, atz[:, i], float(ztz[i]), lam, reg_weight, form),
+                                  np.zeros(c), max_iter=max_iter)
+        out.append(_result(model, res.x, ys[i], rows, n_iter=res.n_iter, converged=res.converged,
+                           history=res.history))
+    return out
 
+
+def _regularised_cost(ata: np.ndarray, atz: np.ndarray, ztz: float, lam: np.ndarray, reg_weight: float,
+                      form: str):
+    """``b -> (F, g, H)`` for LM: the data term ``||A b - z||^2`` (from ``A^T A``, ``A^T z``,
+    ``z^T z``) plus the MAP prior ``w b^T Lambda^{-1} b`` or the paper's ``w / g(b)``."""
     def data_term(b):
         return b @ ata @ b - 2 * b @ atz + ztz, ata @ b - atz
 
@@ -173,20 +237,14 @@ def fit_shape(model: ShapeModel, target: np.ndarray, observed=None, reg_weight: 
         def fun(b):
             f, g = data_term(b)
             return f + reg_weight * np.sum(b ** 2 / lam), g + reg_weight * b / lam, ata + prior_h
-    else:
-        log0 = paper_log_penalty(np.zeros(c), lam, reg_weight)
-        if log0 > 700:
-            raise KneeFMError(f"the paper's penalty w/g(b) overflows: log(w/g(0)) = {log0:.0f} > 700 with "
-                              f"{c} modes; use form='map' (the stable MAP equivalent) or fewer modes")
+        return fun
 
-        def fun(b):
-            f, g = data_term(b)
-            u = b / lam
-            pen = np.exp(paper_log_penalty(b, lam, reg_weight))  # = r_p^2, r_p = sqrt(w / g)
-            return f + pen, g + pen * u / 2, ata + pen * np.outer(u, u) / 4
-
-    res = levenberg_marquardt(fun, np.zeros(c), max_iter=max_iter)
-    return _result(model, res.x, y, rows, n_iter=res.n_iter, converged=res.converged, history=res.history)
+    def fun(b):
+        f, g = data_term(b)
+        u = b / lam
+        pen = np.exp(paper_log_penalty(b, lam, reg_weight))  # = r_p^2, r_p = sqrt(w / g)
+        return f + pen, g + pen * u / 2, ata + pen * np.outer(u, u) / 4
+    return fun
 
 
 def _closest_point_targets(model: ShapeModel, target_points, observed) -> tuple[tuple[str, ...], list]:

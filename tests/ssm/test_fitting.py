@@ -3,7 +3,7 @@ import pytest
 from scipy.optimize import minimize
 
 from kneefm.errors import KneeFMError
-from kneefm.ssm.fitting import fit_pose_and_shape, fit_shape, map_coefficients, paper_log_penalty
+from kneefm.ssm.fitting import fit_pose_and_shape, fit_shape, fit_shapes, map_coefficients, paper_log_penalty
 from kneefm.ssm.model import ShapeModel
 from kneefm.ssm.multi_structure import weighted_model
 from tests.helpers.ssm_sets import generative_set, random_rotation
@@ -105,6 +105,34 @@ def test_bad_targets(model_and_data):
         fit_shape(model, np.full((30, 3), np.nan))
     with pytest.raises(KneeFMError, match="not in this model"):
         fit_shape(model, np.zeros((6, 3)), observed=["TCM"])
+
+
+@pytest.mark.parametrize("observed, reg_weight, form", [(None, 0.0, "map"), (["FB", "TB"], 0.0, "map"),
+                                                       (["FC"], 1.0, "map"), (None, 0.05, "paper")])
+def test_fit_shapes_equals_each_fit_alone(model_and_data, rng, observed, reg_weight, form):
+    # one shared factorisation for N targets: each result is the brute-force fit of that target alone
+    model, shapes = model_and_data
+    rows = model.vertex_rows(observed if observed else model.structures)
+    targets = shapes[:7, rows] + 0.3 * rng.normal(size=(7, len(rows), 3))
+    idx = model.coordinate_index(observed if observed else model.structures)
+    a = model.modes[idx] * np.sqrt(model.omega[idx])[:, None]
+    many = fit_shapes(model, targets, observed, reg_weight, form)
+    assert len(many) == 7
+    for y, res in zip(targets, many):
+        z = (y.reshape(-1) - model.mean[idx]) * np.sqrt(model.omega[idx])
+        if reg_weight == 0:
+            ref = np.linalg.lstsq(a, z, rcond=None)[0]                    # brute-force least squares
+        elif form == "map":
+            ref = np.linalg.solve(a.T @ a + reg_weight * np.diag(1 / model.eigenvalues), a.T @ z)
+        else:
+            ref = fit_shape(model, y, observed, reg_weight, form).b        # LM on this target alone
+        tol = 1e-6 if form == "paper" else 1e-8   # LM stops at a relative gradient of 1e-10
+        np.testing.assert_allclose(res.b, ref, rtol=tol, atol=tol)
+        np.testing.assert_allclose(res.points, model.instance(ref), atol=1e-7)
+        assert res.rms == pytest.approx(np.sqrt(np.mean(np.sum((model.instance(ref)[rows] - y) ** 2, 1))), rel=1e-6)
+    assert fit_shapes(model, np.zeros((0, len(rows), 3)), observed) == []
+    with pytest.raises(KneeFMError, match=r"\(N, n, 3\)"):
+        fit_shapes(model, targets[0], observed)
 
 
 def _surface_model(rng, n=600):
