@@ -3,6 +3,7 @@
     python experiments/benchmark.py                 # every section but run
     python experiments/benchmark.py --only geometry correspondence
     python experiments/benchmark.py --only run --run-subjects 10 --n-jobs 2   # the stages of a run
+    python experiments/benchmark.py --only ssm_stage --ssm-subjects 507        # the SSM stage at OAI scale
 
 Each stage is timed as the best of ``--repeat`` runs (these machines are noisy; compare ratios
 within one run). Targets are the issues' (2 CPU cores, 4K-vertex shapes, spectra and
@@ -250,6 +251,37 @@ def bench_ssm(ctx: Context, repeat: int) -> None:
            timed(lambda: specificity(model, shapes, n_modes=[model.n_modes], n_samples=500), 1), "target <= 10 s")
 
 
+def bench_ssm_stage(ctx: Context, repeat: int) -> None:
+    """The SSM stage of a ``structure=all`` run (``kneefm.analysis.analyse``: GPA, CCA, PCA and
+    SOMOS models, compactness, generalisation, specificity, the test set's exact fit; Dice off) on
+    synthetic registered shapes of ``--ssm-subjects`` knees (80 % train), 5 structures x 4K vertices,
+    with a slowly decaying spectrum (mode SDs 30 k^-0.8 mm, k <= 400, plus 0.05 mm noise) so that
+    98 % of the variance keeps hundreds of modes, as a large cohort does."""
+    from kneefm.analysis.report import analyse
+    from kneefm.ssm import RegisteredSet
+
+    n, v, names = ctx.args.ssm_subjects, 4000, ("FB", "TB", "FC", "TCM", "TCL")
+    print(f"SSM stage (structure=all, Dice off) on {n} synthetic subjects x 5 structures x {v} vertices")
+    rng = np.random.default_rng(0)
+    k = min(400, n - 1)
+    modes = np.linalg.qr(rng.standard_normal((3 * v * len(names), k)))[0]
+    coeff = rng.standard_normal((n, k)) * (30.0 * np.arange(1, k + 1) ** -0.8)
+    shapes = (coeff @ modes.T + 0.05 * rng.standard_normal((n, 3 * v * len(names)))).reshape(n, -1, 3)
+    shapes += 100.0 * rng.standard_normal((1, shapes.shape[1], 3))
+    points = {s: shapes[:, i * v:(i + 1) * v] for i, s in enumerate(names)}
+    faces = {s: np.array([[0, 1, 2]], dtype=np.int64) for s in names}
+    split = np.where(np.arange(n) < int(0.8 * n), "train", "test")
+    registered = RegisteredSet.from_arrays([f"s{i:04d}" for i in range(n)], split, "s0000", points, faces)
+    t = time.perf_counter()
+    result = analyse(registered, {"dice": False})
+    total = time.perf_counter() - t
+    kept = {key: {p: m.n_modes for p, m in parts.items()} for key, parts in result.models.items()}
+    print(f"  modes kept: {kept}")
+    for stage, seconds in result.timings.items():
+        record("ssm_stage", f"{stage} ({n} subjects)", seconds)
+    record("ssm_stage", f"SSM stage, {n} subjects, Dice off", total, "target <= 20 s at 30 subjects")
+
+
 def plain_open3d_icp(template, subject) -> np.ndarray:
     """The reference ICP: Open3D point-to-point from aligned centroids, max correspondence
     distance 10 mm then 3 mm (Open3D's default criteria), then each template vertex's nearest
@@ -337,9 +369,10 @@ def bench_run(ctx: Context, repeat: int) -> None:
 
 
 SECTIONS = {"geometry": bench_geometry, "descriptors": bench_descriptors, "correspondence": bench_correspondence,
-            "fmnet": bench_fmnet, "deep_fmap": bench_deep_fmap, "ssm": bench_ssm, "run": bench_run}
+            "fmnet": bench_fmnet, "deep_fmap": bench_deep_fmap, "ssm": bench_ssm, "ssm_stage": bench_ssm_stage,
+            "run": bench_run}
 #: sections that run only when named (a whole train.py run)
-ON_REQUEST = ("run",)
+ON_REQUEST = ("run", "ssm_stage")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -348,6 +381,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1),
                         help="torch threads (use 1 when other jobs share the cores)")
+    parser.add_argument("--ssm-subjects", type=int, default=507, help="ssm_stage: synthetic subjects")
     parser.add_argument("--run-subjects", type=int, default=10, help="run: phantom subjects")
     parser.add_argument("--run-method", default="icp", help="run: train.py method")
     parser.add_argument("--n-jobs", type=int, default=2, help="run: train.py n_jobs (workers)")

@@ -128,8 +128,7 @@ def _settings(cfg: DictConfig, run_cfg: DictConfig) -> dict:
     if reg is None:
         reg = OmegaConf.select(run_cfg, "ssm.applications.reg_weight", default=DEFAULT_REG_WEIGHT)
     shape = OmegaConf.select(run_cfg, "shape", default=None) or {}
-    meshing = MeshingParams(target_faces=int(shape.get("target_faces", MeshingParams.target_faces)),
-                            smooth_sigma_mm=float(shape.get("smooth_sigma_mm", MeshingParams.smooth_sigma_mm)))
+    meshing = MeshingParams.from_config(shape)
     return {"reg_weight": float(reg), "meshing": meshing, "max_iter": int(p.max_iter),
             "rms_bound_mm": float(p.rms_bound_mm), "sd_bound": float(p.sd_bound),
             "structures": None if p.get("structures") is None else [str(s) for s in p.structures]}

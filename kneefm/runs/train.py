@@ -41,9 +41,7 @@ log = logging.getLogger(__name__)
 
 
 def shape_params_from(cfg: DictConfig) -> ShapeParams:
-    return ShapeParams(meshing=MeshingParams(target_faces=int(cfg.shape.target_faces),
-                                             smooth_sigma_mm=float(cfg.shape.smooth_sigma_mm)),
-                       k=int(cfg.shape.k))
+    return ShapeParams(meshing=MeshingParams.from_config(cfg.shape), k=int(cfg.shape.k))
 
 
 #: trainable methods -> (module, function) that trains one and returns its matcher

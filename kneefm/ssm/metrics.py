@@ -133,6 +133,8 @@ def generalisation(model: ShapeModel, shapes: np.ndarray, n_modes=None, align: b
     Returns ``{"n_modes": (M,), "distance": (M,) mean over shapes, "per_shape": (M, K), "hook": [..]}``.
     """
     rows = model.vertex_rows(structures)
+    if len(rows) == model.n_points:       # every row (sorted, unique): no copy of the shapes per count
+        rows = slice(None)
     ms, g, per, extra = [], [], [], []
     for m, rec, tgt in reconstructions(model, shapes, n_modes, align):
         d = paired_distance(rec[:, rows], tgt[:, rows], distance)
