@@ -130,9 +130,17 @@ def generalisation(model: ShapeModel, shapes: np.ndarray, n_modes=None, align: b
                    hook: Callable[[int, np.ndarray, np.ndarray], float | dict] | None = None) -> dict:
     """``G(m)`` for held-out shapes; ``structures`` restricts the distance to those rows.
 
+    Without a ``hook`` the curves are accumulated over blocks of vertices
+    (:func:`_generalisation_distances`); a ``hook(m, reconstructions, targets)`` sees whole
+    reconstructions (:func:`reconstructions`).
+
     Returns ``{"n_modes": (M,), "distance": (M,) mean over shapes, "per_shape": (M, K), "hook": [..]}``.
     """
     rows = model.vertex_rows(structures)
+    if hook is None:
+        ms = _mode_counts(model, n_modes)
+        per = _generalisation_distances(model, shapes, ms, align, distance, rows)
+        return {"n_modes": np.asarray(ms), "distance": per.mean(1), "per_shape": per, "hook": []}
     if len(rows) == model.n_points:       # every row (sorted, unique): no copy of the shapes per count
         rows = slice(None)
     ms, g, per, extra = [], [], [], []
@@ -141,9 +149,63 @@ def generalisation(model: ShapeModel, shapes: np.ndarray, n_modes=None, align: b
         ms.append(m)
         g.append(d.mean())
         per.append(d)
-        if hook is not None:
-            extra.append(hook(m, rec, tgt))
+        extra.append(hook(m, rec, tgt))
     return {"n_modes": np.array(ms), "distance": np.array(g), "per_shape": np.array(per), "hook": extra}
+
+
+#: vertices per block of :func:`_generalisation_distances` (K shapes x 3 x 2048 doubles stay in cache)
+_BLOCK_VERTICES = 2048
+
+
+def _generalisation_distances(model: ShapeModel, shapes: np.ndarray, ms: np.ndarray, align: bool,
+                              distance: str, rows: np.ndarray, block: int = _BLOCK_VERTICES) -> np.ndarray:
+    """Per-shape distances ``d_k(m)`` between each shape and its m-mode reconstruction, (M, K).
+
+    The same numbers as :func:`reconstructions` + :func:`paired_distance` (up to summation
+    order), computed one block of vertices at a time: within a block the reconstruction is
+    updated along the mode counts (``rec_m = rec_m' + P[:, m':m] b[:, m':m]``) and each count adds
+    the block's sum of vertex distances (``mean``) or squared distances (``rms``). The whole
+    curve then streams the shapes through memory once instead of once per mode count (507 knees:
+    ~300 counts of 100 x 60000 coordinates). Only the ``rows`` that are measured are rebuilt.
+    """
+    if distance not in DISTANCES:
+        raise KneeFMError(f"distance must be one of {DISTANCES}, got {distance!r}")
+    y = _check_shapes(model, shapes, "shapes")
+    if align:
+        y = align_to_model(model, y)
+    b = model.project(y)                                                   # (K, c)
+    c = model.modes.shape[1]
+    modes = model.modes.reshape(model.n_points, 3, c)
+    mean = model.mean.reshape(model.n_points, 3)
+    sums = np.zeros((len(ms), len(y)))
+    for start in range(0, len(rows), block):
+        r = rows[start:start + block]
+        # a block's coordinates ordered x of its B vertices, then y, then z: the sum over xyz adds slabs
+        basis = np.ascontiguousarray(modes[r].transpose(2, 1, 0).reshape(c, -1))   # (c, 3B)
+        first = mean[r].T.reshape(-1)                                              # (3B,)
+        target = np.ascontiguousarray(y[:, r].transpose(0, 2, 1).reshape(len(y), -1))  # (K, 3B)
+        rec = np.broadcast_to(first, target.shape).copy()
+        diff = np.empty_like(rec)
+        slabs = diff.reshape(len(y), 3, len(r))
+        sq = np.empty((len(y), len(r)))
+        done = 0
+        for j, m in enumerate(ms):
+            m = int(m)
+            if m < done:                              # counts out of order: start again from the mean
+                rec[:] = first
+                done = 0
+            if m > done:
+                rec += b[:, done:m] @ basis[done:m]
+                done = m
+            np.subtract(rec, target, out=diff)
+            np.multiply(diff, diff, out=diff)
+            np.add(slabs[:, 0], slabs[:, 1], out=sq)
+            sq += slabs[:, 2]                                                      # (K, B) squared distances
+            if distance == "mean":
+                np.sqrt(sq, out=sq)
+            sums[j] += sq.sum(1)
+    per = sums / len(rows)
+    return per if distance == "mean" else np.sqrt(per)
 
 
 def _planar(points: np.ndarray) -> np.ndarray:

@@ -30,6 +30,29 @@ def test_generalisation_by_hand():
     assert seen == [(1, (3, 2, 3))]
 
 
+@pytest.mark.parametrize("distance", ["mean", "rms"])
+@pytest.mark.parametrize("structures", [None, ["B"]])
+def test_generalisation_blocks_equal_whole_reconstructions(rng, distance, structures):
+    # the blocked curves against instance() of every count, mode counts out of order included
+    n, c = 300, 6
+    q = np.linalg.qr(rng.normal(size=(3 * n, c)))[0]
+    model = ShapeModel(rng.normal(size=3 * n), q, np.linspace(6, 1, c), {"A": slice(0, 120), "B": slice(120, n)})
+    y = model.instance(rng.normal(size=(9, c)) * 2) + 0.2 * rng.normal(size=(9, n, 3))
+    ms = [0, 1, 3, 2, 6, 6]
+    rows = model.vertex_rows(structures)
+    g = generalisation(model, y, n_modes=ms, align=True, distance=distance, structures=structures)
+    from kneefm.ssm.metrics import _generalisation_distances, align_to_model
+
+    aligned = align_to_model(model, y)
+    b = model.project(aligned)
+    for j, m in enumerate(ms):
+        rec = model.instance(b[:, :m]) if m else np.broadcast_to(model.mean.reshape(n, 3), y.shape)
+        np.testing.assert_allclose(g["per_shape"][j], paired_distance(rec[:, rows], aligned[:, rows], distance),
+                                   rtol=1e-12)
+    small = _generalisation_distances(model, y, np.array(ms), True, distance, rows, block=7)   # many blocks
+    np.testing.assert_allclose(small, g["per_shape"], rtol=1e-12)
+
+
 def test_nearest_distance_by_hand():
     shapes = np.array([[[0.0, 0, 0], [0, 0, 0]], [[3, 4, 0], [0, 0, 0]], [[9, 9, 9], [9, 9, 9]]])
     x = np.array([[[3.0, 4, 0], [1, 0, 0]]])
