@@ -34,10 +34,6 @@ torch_threads: null
 shape:
   target_faces: 8000
   smooth_sigma_mm: 0.5
-  # femur and tibia cut this many mm from their far end (condyles / spines) along the field of
-  # view's cut, so every subject covers the same shaft (kneefm/geometry/shaft_crop.py); null: as
-  # scanned. At most the shortest subject's extent.
-  shaft_length_mm: null
   k: 35
 # reuse a cached registration (same data, method, template, shapes, seed) instead of recomputing it
 reuse_registration: true

@@ -2,8 +2,6 @@
 
 Pipeline (the paper's Section 3 "Mesh Generation"):
 
-0. optionally (``shaft_length_mm``), the femur's and tibia's shafts cut to a common length from
-   the joint along the field-of-view cut (:mod:`kneefm.geometry.shaft_crop`),
 1. optional light Gaussian smoothing of the 0/1 mask (``smooth_sigma_mm``; reduces the voxel
    staircase that would otherwise dominate curvature-based descriptors),
 2. marching cubes at level 0.5 on the zero-padded mask, in voxel indices,
@@ -25,8 +23,6 @@ import numpy as np
 from kneefm.errors import KneeFMError
 from kneefm.geometry.intersections import self_intersecting
 from kneefm.geometry.mesh_ops import signed_volume, vertex_components
-from kneefm.geometry.shaft_crop import crop_shaft
-from kneefm.structures import BONES
 
 log = logging.getLogger(__name__)
 
@@ -39,16 +35,13 @@ class MeshingParams:
     smooth_sigma_mm: float = 0.5
     merge_tol_mm: float = 1e-4
     require_watertight: bool = False
-    shaft_length_mm: float | None = None   # FB / TB cut this far from their far end (None: as scanned)
 
     @classmethod
     def from_config(cls, shape) -> "MeshingParams":
         """From a run's ``shape`` settings (a mapping; missing keys take the defaults)."""
         get = shape.get if shape is not None else (lambda key, default=None: default)
-        length = get("shaft_length_mm", None)
         return cls(target_faces=int(get("target_faces", cls.target_faces)),
-                   smooth_sigma_mm=float(get("smooth_sigma_mm", cls.smooth_sigma_mm)),
-                   shaft_length_mm=None if length is None else float(length))
+                   smooth_sigma_mm=float(get("smooth_sigma_mm", cls.smooth_sigma_mm)))
 
 
 def largest_component(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -172,11 +165,6 @@ def mask_to_mesh(mask: np.ndarray, affine: np.ndarray, params: MeshingParams | N
         raise KneeFMError("the structure's label is absent (empty mask)", path=path, structure=structure)
     if n_vox < 27:
         raise KneeFMError(f"the mask has only {n_vox} voxels: too small to mesh", path=path, structure=structure)
-    if params.shaft_length_mm is not None and structure in BONES:
-        mask, cut = crop_shaft(mask, affine, params.shaft_length_mm, path=path, structure=structure)
-        if not cut:
-            log.info("%s %s: not longer than shape.shaft_length_mm=%g along its cut axis; kept as scanned",
-                     path or "", structure, params.shaft_length_mm)
     verts, faces = marching_cubes_world(mask, affine, params.smooth_sigma_mm)
     verts, faces = largest_component(verts, faces)
     verts, faces = decimate(verts, faces, params.target_faces, params.merge_tol_mm)

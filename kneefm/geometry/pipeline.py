@@ -54,10 +54,7 @@ class ShapeParams:
 
 
 def _shape_key(dataset, subject_id: str, structure: str, params: ShapeParams) -> str:
-    settings = asdict(params)
-    if settings["meshing"]["shaft_length_mm"] is None:   # unset: the key of the versions before it
-        del settings["meshing"]["shaft_length_mm"]
-    return content_hash(*dataset.source_key(subject_id, structure), settings)
+    return content_hash(*dataset.source_key(subject_id, structure), asdict(params))
 
 
 def _shape_stem(dataset, subject_id: str, structure: str, params: ShapeParams) -> str:
