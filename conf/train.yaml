@@ -34,6 +34,9 @@ torch_threads: null
 shape:
   target_faces: 8000
   smooth_sigma_mm: 0.5
+  # the femur and tibia are marched on the smoothed mask sampled every ~1.2 mm (the 8000-face
+  # bone meshes have ~2 mm edges; kneefm/geometry/meshing.py); null: every voxel
+  bone_grid_mm: 1.2
   k: 35
 # reuse a cached registration (same data, method, template, shapes, seed) instead of recomputing it
 reuse_registration: true

@@ -94,7 +94,8 @@ def bench_geometry(ctx: Context, repeat: int) -> None:
     from kneefm.geometry.build import make_shape
     from kneefm.geometry.geodesics import GeodesicSolver
     from kneefm.geometry.laplacian import cotangent_laplacian, eigenpairs, lumped_mass
-    from kneefm.geometry.meshing import decimate, largest_component, marching_cubes_world
+    from kneefm.geometry.meshing import (MeshingParams, decimate, grid_steps, largest_component, mask_to_mesh,
+                                         marching_cubes_world)
 
     print("geometry (issue 2)")
     record("geometry", "phantom subject (labels + autoseg + GT), 1 core",
@@ -102,10 +103,15 @@ def bench_geometry(ctx: Context, repeat: int) -> None:
     ds = ctx.phantom
     lm = ds.read(ds.ids[0])
     mask = ds.structure_mask(lm, "FB")
-    record("geometry", "marching cubes FB (crop, smooth, world mm)",
-           timed(lambda: marching_cubes_world(mask, lm.affine, 0.5), repeat))
-    v, f = largest_component(*marching_cubes_world(mask, lm.affine, 0.5))
-    record("geometry", f"quadric decimation {len(f)} -> 8000 faces", timed(lambda: decimate(v, f, 8000), repeat))
+    for grid_mm in (None, MeshingParams.bone_grid_mm):                   # every voxel, and as a run meshes FB
+        steps = grid_steps(lm.affine, grid_mm)
+        label = "every voxel" if grid_mm is None else f"every {'x'.join(map(str, steps))} voxels"
+        record("geometry", f"marching cubes FB, {label} (crop, smooth, world mm)",
+               timed(lambda: marching_cubes_world(mask, lm.affine, 0.5, steps), repeat))
+        v, f = largest_component(*marching_cubes_world(mask, lm.affine, 0.5, steps))
+        record("geometry", f"quadric decimation {len(f)} -> 8000 faces", timed(lambda: decimate(v, f, 8000), repeat))
+    record("geometry", "mask -> mesh FB as a run meshes it (mask_to_mesh)",
+           timed(lambda: mask_to_mesh(mask, lm.affine, MeshingParams(), structure="FB"), repeat), "target <= 0.3 s")
     v, f = decimate(v, f, 8000)
     W, m = cotangent_laplacian(v, f), lumped_mass(v, f)
     record("geometry", f"cotangent Laplacian + mass ({len(v)} verts)",

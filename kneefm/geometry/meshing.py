@@ -4,7 +4,14 @@ Pipeline (the paper's Section 3 "Mesh Generation"):
 
 1. optional light Gaussian smoothing of the 0/1 mask (``smooth_sigma_mm``; reduces the voxel
    staircase that would otherwise dominate curvature-based descriptors),
-2. marching cubes at level 0.5 on the zero-padded mask, in voxel indices,
+2. marching cubes at level 0.5 on the zero-padded mask, in voxel indices; for the bones (FB, TB)
+   on the smoothed field sampled every ``s_a = max(1, round(bone_grid_mm / spacing_a))`` voxels
+   along each axis a (``bone_grid_mm`` 1.2: every 2nd voxel of a 0.6 x 0.6 x 0.7 mm map). A bone
+   decimated to 8000 faces has ~2 mm edges, so its ~100K-face full-resolution surface only made
+   the decimation slow: on the phantom the 8000-face FB / TB mesh from the sampled field lies
+   0.06-0.07 mm on average (at most 0.29 mm) from the full-resolution marching-cubes surface (the
+   full-resolution path: 0.02 mm), and it decimates 5-10x faster (FB 1.2-1.4 -> 0.10-0.13 s).
+   Cartilage, 1.5-3.5 mm thin, is always marched at full resolution,
 3. vertices to world mm through the full 4x4 affine (``nibabel.affines.apply_affine``; any
    rotation, shear or anisotropic spacing), faces flipped when the affine reverses handedness,
 4. merge close vertices, keep the largest connected component,
@@ -23,6 +30,7 @@ import numpy as np
 from kneefm.errors import KneeFMError
 from kneefm.geometry.intersections import self_intersecting
 from kneefm.geometry.mesh_ops import signed_volume, vertex_components
+from kneefm.structures import BONES
 
 log = logging.getLogger(__name__)
 
@@ -35,13 +43,16 @@ class MeshingParams:
     smooth_sigma_mm: float = 0.5
     merge_tol_mm: float = 1e-4
     require_watertight: bool = False
+    bone_grid_mm: float | None = 1.2   # FB / TB marched on a field sampled this coarsely (None: every voxel)
 
     @classmethod
     def from_config(cls, shape) -> "MeshingParams":
         """From a run's ``shape`` settings (a mapping; missing keys take the defaults)."""
         get = shape.get if shape is not None else (lambda key, default=None: default)
+        bone_grid = get("bone_grid_mm", None)    # absent (runs before the setting): every voxel, as they were
         return cls(target_faces=int(get("target_faces", cls.target_faces)),
-                   smooth_sigma_mm=float(get("smooth_sigma_mm", cls.smooth_sigma_mm)))
+                   smooth_sigma_mm=float(get("smooth_sigma_mm", cls.smooth_sigma_mm)),
+                   bone_grid_mm=None if bone_grid is None else float(bone_grid))
 
 
 def largest_component(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,26 +128,43 @@ def crop_to_mask(mask: np.ndarray, margin: int) -> tuple[np.ndarray, np.ndarray]
     return mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], lo.astype(np.float64)
 
 
-def marching_cubes_world(mask: np.ndarray, affine: np.ndarray, smooth_sigma_mm: float = 0.0
-                         ) -> tuple[np.ndarray, np.ndarray]:
+def grid_steps(affine: np.ndarray, grid_mm: float | None) -> np.ndarray:
+    """Voxel steps ``s_a = max(1, round(grid_mm / spacing_a))`` per axis (all 1 for None). Shapes: -> (3,) int."""
+    if grid_mm is None:
+        return np.ones(3, dtype=np.int64)
+    if not np.isfinite(grid_mm) or grid_mm <= 0:
+        raise KneeFMError(f"the marching grid must be a positive number of mm, got {grid_mm}")
+    spacing = np.linalg.norm(np.asarray(affine, dtype=np.float64)[:3, :3], axis=0)
+    return np.maximum(1, np.round(grid_mm / spacing)).astype(np.int64)
+
+
+def marching_cubes_world(mask: np.ndarray, affine: np.ndarray, smooth_sigma_mm: float = 0.0,
+                         steps=(1, 1, 1)) -> tuple[np.ndarray, np.ndarray]:
     """Marching cubes of a binary mask; vertices in world mm, faces oriented outward.
 
-    Shapes: mask (X, Y, Z) bool, affine (4, 4) -> verts (n, 3), faces (f, 3).
+    The mask is smoothed at full resolution, then the field is marched on every ``steps[a]``-th
+    voxel along axis a (the zero padding is at least one step wide, so the surface stays closed).
+
+    Shapes: mask (X, Y, Z) bool, affine (4, 4), steps (3,) int -> verts (n, 3), faces (f, 3).
     """
     from nibabel.affines import apply_affine
     from scipy.ndimage import gaussian_filter
     from skimage.measure import marching_cubes
 
+    steps = np.asarray(steps, dtype=np.int64)
+    pad = max(2, int(steps.max()))
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     mask, offset = crop_to_mask(mask, margin=2 + int(np.ceil(3 * smooth_sigma_mm / spacing.min())))
-    field = np.pad(mask.astype(np.float32), 2)
+    field = np.pad(mask.astype(np.float32), pad)
     level = 0.5
     if smooth_sigma_mm > 0:
         field = gaussian_filter(field, sigma=smooth_sigma_mm / spacing, mode="constant")
         if field.max() <= level:  # a structure thinner than the blur: fall back to the raw mask
-            field = np.pad(mask.astype(np.float32), 2)
+            field = np.pad(mask.astype(np.float32), pad)
+    if (steps > 1).any():
+        field = np.ascontiguousarray(field[::steps[0], ::steps[1], ::steps[2]])
     verts_idx, faces, _, _ = marching_cubes(field, level=level)
-    verts = apply_affine(affine, verts_idx - 2.0 + offset)
+    verts = apply_affine(affine, verts_idx * steps - float(pad) + offset)
     faces = faces.astype(np.int64)
     if signed_volume(verts, faces) < 0:
         faces = faces[:, ::-1].copy()
@@ -165,7 +193,8 @@ def mask_to_mesh(mask: np.ndarray, affine: np.ndarray, params: MeshingParams | N
         raise KneeFMError("the structure's label is absent (empty mask)", path=path, structure=structure)
     if n_vox < 27:
         raise KneeFMError(f"the mask has only {n_vox} voxels: too small to mesh", path=path, structure=structure)
-    verts, faces = marching_cubes_world(mask, affine, params.smooth_sigma_mm)
+    steps = grid_steps(affine, params.bone_grid_mm if structure in BONES else None)
+    verts, faces = marching_cubes_world(mask, affine, params.smooth_sigma_mm, steps)
     verts, faces = largest_component(verts, faces)
     verts, faces = decimate(verts, faces, params.target_faces, params.merge_tol_mm)
     verts, faces = largest_component(verts, faces)

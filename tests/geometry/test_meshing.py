@@ -72,3 +72,46 @@ def test_mask_with_hole_meshes_both_surfaces_as_one_closed_manifold():
     verts, faces = mask_to_mesh(outer & ~inner, affine, MeshingParams(target_faces=4000))
     # the inner cavity surface is a separate component: the largest (outer) one is kept
     assert np.linalg.norm(verts - 30, axis=1).min() > 15
+
+
+def test_grid_steps_per_axis():
+    from kneefm.geometry.meshing import grid_steps
+
+    np.testing.assert_array_equal(grid_steps(np.diag([0.6, 0.6, 0.7, 1.0]), 1.2), [2, 2, 2])
+    np.testing.assert_array_equal(grid_steps(np.diag([0.36, 0.36, 0.7, 1.0]), 1.2), [3, 3, 2])
+    np.testing.assert_array_equal(grid_steps(np.diag([1.5, 1.0, 2.0, 1.0]), 1.2), [1, 1, 1])
+    np.testing.assert_array_equal(grid_steps(np.diag([0.6, 0.6, 0.7, 1.0]), None), [1, 1, 1])
+    with pytest.raises(KneeFMError, match="positive"):
+        grid_steps(np.eye(4), 0.0)
+
+
+@pytest.mark.parametrize("spacing", [(0.5, 0.5, 0.5), (0.6, 0.5, 0.8)])
+def test_bones_marched_on_a_sampled_field_keep_their_surface(spacing):
+    """FB on every 2nd-3rd voxel: the same closed surface (volume, area to 2 %; every vertex
+    within a fraction of a voxel of the full-resolution mesh), from a far smaller marching-cubes mesh."""
+    import open3d as o3d
+    from kneefm.geometry.meshing import _o3d_mesh, grid_steps, largest_component, marching_cubes_world
+
+    radii = (24.0, 19.0, 15.0)
+    mask, affine = ellipsoid_mask((110, 100, 80), spacing, radii)
+    steps = grid_steps(affine, MeshingParams.bone_grid_mm)
+    assert steps.max() > 1
+    full_mc = largest_component(*marching_cubes_world(mask, affine, 0.5))
+    sampled_mc = marching_cubes_world(mask, affine, 0.5, steps)
+    assert len(sampled_mc[1]) < 0.4 * len(full_mc[1])
+    verts, faces = mask_to_mesh(mask, affine, MeshingParams(target_faces=6000), structure="FB")
+    exact = mask_to_mesh(mask, affine, MeshingParams(target_faces=6000, bone_grid_mm=None), structure="FB")
+    q = mesh_quality(verts, faces)
+    assert q["watertight"] and q["n_components"] == 1
+    a, b, c = radii
+    assert abs(signed_volume(verts, faces) / (4 / 3 * np.pi * a * b * c) - 1) < 0.02
+    assert abs(make_shape(verts, faces, k=3).area / _ellipsoid_area(a, b, c) - 1) < 0.02
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(_o3d_mesh(*full_mc)))
+    d = scene.compute_distance(o3d.core.Tensor(verts.astype(np.float32))).numpy()
+    assert d.mean() < 0.15 * min(spacing) and d.max() < 0.6 * max(spacing)
+    # cartilage is thin: always every voxel, exactly as with the setting off
+    cartilage = mask_to_mesh(mask, affine, MeshingParams(target_faces=6000), structure="FC")
+    np.testing.assert_array_equal(cartilage[0], exact[0])
+    assert MeshingParams.from_config({"target_faces": 8000}).bone_grid_mm is None   # runs before the setting
+    assert MeshingParams.from_config({"bone_grid_mm": 1.2}).bone_grid_mm == 1.2
