@@ -10,7 +10,7 @@ Pipeline (the paper's Section 3 "Mesh Generation"):
    decimated to 8000 faces has ~2 mm edges, so its ~100K-face full-resolution surface only made
    the decimation slow: on the phantom the 8000-face FB / TB mesh from the sampled field lies
    0.06-0.07 mm on average (at most 0.29 mm) from the full-resolution marching-cubes surface (the
-   full-resolution path: 0.02 mm), and it decimates 5-10x faster (FB 1.2-1.4 -> 0.10-0.13 s).
+   full-resolution path: 0.02 mm), and it decimates 5-10x faster (FB 0.8-1.4 -> 0.10-0.13 s).
    Cartilage, 1.5-3.5 mm thin, is always marched at full resolution,
 3. vertices to world mm through the full 4x4 affine (``nibabel.affines.apply_affine``; any
    rotation, shear or anisotropic spacing), faces flipped when the affine reverses handedness,
