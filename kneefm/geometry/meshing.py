@@ -48,10 +48,10 @@ class MeshingParams:
     @classmethod
     def from_config(cls, shape) -> "MeshingParams":
         """From a run's ``shape`` settings (a mapping; missing keys take the defaults)."""
-        get = shape.get if shape is not None else (lambda key, default=None: default)
-        bone_grid = get("bone_grid_mm", None)    # absent (runs before the setting): every voxel, as they were
-        return cls(target_faces=int(get("target_faces", cls.target_faces)),
-                   smooth_sigma_mm=float(get("smooth_sigma_mm", cls.smooth_sigma_mm)),
+        shape = shape if shape is not None else {}
+        bone_grid = shape.get("bone_grid_mm")    # absent (runs before the setting): every voxel, as they were
+        return cls(target_faces=int(shape.get("target_faces", cls.target_faces)),
+                   smooth_sigma_mm=float(shape.get("smooth_sigma_mm", cls.smooth_sigma_mm)),
                    bone_grid_mm=None if bone_grid is None else float(bone_grid))
 
 
