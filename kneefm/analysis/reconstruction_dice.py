@@ -6,7 +6,10 @@ the reconstruction back to the subject's world mm. Each structure's reconstructe
 the template's faces form a closed mesh, voxelised on the subject's own image grid (shape and
 affine of its label map) by :func:`kneefm.evaluation.voxelize_structures` (overlaps go to the
 smaller structure, as in the paper), and compared with the structure's ground-truth mask by
-Dice, ``2 |A n B| / (|A| + |B|)``.
+Dice, ``2 |A n B| / (|A| + |B|)``. A structure cut to the images' common field of view
+(``shape.common_fov_margin_mm``: an open surface) is voxelised capped and compared on the inner
+side of its cuts only (each boundary loop's least-squares plane,
+:func:`kneefm.evaluation.voxelize.inside_cuts`): the shaft beyond the cut is not the model's.
 
 Cost. Both masks are empty outside the box that holds the reconstruction's voxels
 (:func:`kneefm.evaluation.voxelize.voxelize_structures_cropped`) and the ground truth's
@@ -27,7 +30,7 @@ import numpy as np
 
 from kneefm.evaluation import dice
 from kneefm.evaluation.grid import bounding_box
-from kneefm.evaluation.voxelize import voxelize_structures_cropped
+from kneefm.evaluation.voxelize import inside_cuts, voxelize_structures_cropped
 
 
 @dataclass
@@ -79,4 +82,12 @@ def reconstruction_dice(aligned: Mapping[str, np.ndarray], faces: Mapping[str, n
     volume = np.zeros(tuple(s.stop - s.start for s in box), dtype=np.uint8)   # the reconstruction on `box`
     if rec.size:
         volume[tuple(slice(int(a) - s.start, int(a) - s.start + n) for a, s, n in zip(lo, box, rec.shape))] = rec
-    return {s: dice(volume == paint[s], truth.masks[s][box]) for s in meshes}
+    scores = {}
+    for s, (verts, f) in meshes.items():
+        rec_s, truth_s = volume == paint[s], truth.masks[s][box]
+        inside = inside_cuts(verts, f, label_map.affine, box)
+        if inside is not None:                # an open surface: Dice on this side of its cuts only
+            rec_s, truth_s = rec_s & inside, truth_s & inside
+        scores[s] = dice(rec_s, truth_s)
+    return scores
+

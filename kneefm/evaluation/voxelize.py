@@ -24,6 +24,7 @@ import numpy as np
 
 from kneefm.errors import KneeFMError
 from kneefm.evaluation.grid import resolve_affine, voxel_to_world, world_to_voxel
+from kneefm.geometry.mesh_ops import boundary_planes, close_boundary_loops
 
 _CHUNK_POINTS = 2_000_000
 _ROW_JITTER = (1.2345e-3, 0.7071e-3)
@@ -132,8 +133,10 @@ def voxelize_mesh(verts, faces, shape, affine=None, *, spacing=None, method: str
     surface by ray parity (an odd number of surface crossings between the point and the
     outside). The face orientation does not matter. Only centres within the mesh's bounding
     box in voxel space are tested. Points are re-centred on the mesh's centroid before the
-    float32 ray queries, so large world offsets cost no precision. A mesh with boundary edges
-    gives a ``RuntimeWarning``.
+    float32 ray queries, so large world offsets cost no precision. An open surface (a bone cut to
+    the images' common field of view) has each boundary loop closed by a fan to its centroid first
+    (:func:`kneefm.geometry.mesh_ops.close_boundary_loops`; a planar cut gets a flat cap); a
+    boundary that does not form loops gives a ``RuntimeWarning``.
 
     Methods:
         ``"scanline"`` (default): one ray per grid row, along each of the three grid axes
@@ -182,6 +185,7 @@ def _inside_box(verts, faces, shape: tuple, a: np.ndarray, method: str, nsamples
     Shapes: -> lo (3,) int64 first voxel of the box, box bool (bx, by, bz).
     """
     v, f = _check_mesh(verts, faces, name)
+    v, f, _ = close_boundary_loops(v, f)      # a surface cut open (field of view): capped
     _warn_if_open(f, name)
     idx = world_to_voxel(v, a)
     lo_mesh = np.floor(idx.min(axis=0)).astype(np.int64)
@@ -293,3 +297,24 @@ def voxelize_structures_cropped(meshes: Mapping[str, tuple], shape, affine=None,
 
 
 __all__ = ["voxelize_mesh", "voxelize_structures", "voxelize_structures_cropped", "combine_masks"]
+
+
+def inside_cuts(verts: np.ndarray, faces: np.ndarray, affine: np.ndarray,
+                box: tuple[slice, ...]) -> np.ndarray | None:
+    """bool (box shape): the voxels of ``box`` (slices of the grid) whose centres lie on the inner
+    side of every cut of an open surface, ``n . (x - c) <= 0`` for each boundary loop's
+    least-squares plane (centre ``c``, normal ``n`` out of the cut:
+    :func:`kneefm.geometry.mesh_ops.boundary_planes`); None for a closed surface. The centre
+    ``x = A idx + t`` is linear in the indices, so each plane's value is a sum of one array per axis.
+    """
+    centres, normals = boundary_planes(verts, faces)
+    if len(centres) == 0:
+        return None
+    A, t = np.asarray(affine, np.float64)[:3, :3], np.asarray(affine, np.float64)[:3, 3]
+    axes = [np.arange(sl.start, sl.stop, dtype=np.float64) for sl in box]
+    inside = np.ones(tuple(len(a) for a in axes), dtype=bool)
+    for c, n in zip(centres, normals):
+        g = A.T @ n
+        value = (g[0] * axes[0])[:, None, None] + (g[1] * axes[1])[None, :, None] + (g[2] * axes[2])[None, None, :]
+        inside &= value + float(n @ (t - c)) <= 0.0
+    return inside

@@ -43,10 +43,12 @@ def surface_to_shape_mesh(verts: np.ndarray, faces: np.ndarray, params: MeshingP
 
 
 def make_shape(verts: np.ndarray, faces: np.ndarray, k: int = 35, subject_id: str = "",
-               structure: str = "", allow_disconnected: bool = False) -> Shape:
+               structure: str = "", allow_disconnected: bool = False, reorient: bool = True) -> Shape:
     """Normals, lumped mass and the ``k`` smallest Laplace–Beltrami eigenpairs of a mesh.
 
-    Faces are re-oriented outward when the signed volume is negative. A mesh with several
+    Faces are re-oriented outward when the signed volume is negative (``reorient``; an open
+    surface, such as a bone cut to a field of view, keeps the orientation it has: its signed
+    volume depends on the origin). A mesh with several
     connected components has one zero eigenvalue per component, and a functional map
     between such spectra is ill defined: it is refused unless ``allow_disconnected``.
 
@@ -71,7 +73,7 @@ def make_shape(verts: np.ndarray, faces: np.ndarray, k: int = 35, subject_id: st
             "eigenvalues and functional maps are ill defined; keep the largest component "
             "(kneefm.geometry.meshing.largest_component)", subject=subject_id or None,
             structure=structure or None)
-    if signed_volume(verts, faces) < 0:
+    if reorient and signed_volume(verts, faces) < 0:
         faces = faces[:, ::-1].copy()
     stiffness = cotangent_laplacian(verts, faces)
     mass = lumped_mass(verts, faces)

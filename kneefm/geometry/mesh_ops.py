@@ -66,3 +66,73 @@ def vertex_components(n_verts: int, faces: np.ndarray) -> tuple[int, np.ndarray]
     cols = faces[:, [1, 2, 0]].ravel()
     graph = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n_verts, n_verts))
     return connected_components(graph, directed=False)
+
+
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
+    """The closed loops of a surface's boundary, each ``(m,)`` vertex indices in the order of the
+    faces' boundary edges (a boundary edge is one directed edge ``a -> b`` of a face whose
+    reverse belongs to no face). A boundary vertex with several outgoing boundary edges (two
+    holes meeting at a vertex) is left to whichever loop reaches it first; every boundary edge
+    is used once."""
+    faces = np.asarray(faces, dtype=np.int64)
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n = int(faces.max()) + 1 if len(faces) else 0
+    keys = directed[:, 0] * n + directed[:, 1]
+    reverse = directed[:, 1] * n + directed[:, 0]
+    boundary = directed[~np.isin(keys, reverse)]
+    following: dict[int, list[int]] = {}
+    for a, b in boundary.tolist():
+        following.setdefault(a, []).append(b)
+    loops = []
+    while following:
+        start = next(iter(following))
+        loop, v = [start], start
+        while True:
+            nxt = following[v].pop()
+            if not following[v]:
+                del following[v]
+            if nxt == start or nxt not in following:
+                break
+            loop.append(nxt)
+            v = nxt
+        loops.append(np.asarray(loop, dtype=np.int64))
+    return loops
+
+
+def close_boundary_loops(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Every boundary loop closed by a fan of triangles to a new vertex at the loop's centroid,
+    oriented like the surface (each cap triangle runs its boundary edge the other way). A planar
+    cut (a bone cut to a field of view) gets a flat cap; a closed surface is returned as is.
+
+    Shapes: verts (n, 3), faces (f, 3) -> verts (n + loops, 3), faces (f + boundary edges, 3), loops.
+    """
+    verts = np.asarray(verts, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    loops = boundary_loops(faces)
+    if not loops:
+        return verts, faces, 0
+    centres = np.stack([verts[loop].mean(axis=0) for loop in loops])
+    caps = []
+    for i, loop in enumerate(loops):
+        c = len(verts) + i
+        caps.append(np.stack([np.roll(loop, -1), loop, np.full(len(loop), c)], axis=1))
+    return np.vstack([verts, centres]), np.vstack([faces, *caps]), len(loops)
+
+
+def boundary_planes(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least-squares plane of every boundary loop: its centroid and unit normal, the normal
+    turned away from the surface's centroid (out of the cut: for a bone cut to a field of view,
+    towards the part of the bone that was cut off).
+
+    Shapes: verts (n, 3), faces (f, 3) -> centres (l, 3), normals (l, 3); (0, 3) each when closed.
+    """
+    verts = np.asarray(verts, dtype=np.float64)
+    centres, normals = [], []
+    middle = verts.mean(axis=0)
+    for loop in boundary_loops(faces):
+        ring = verts[loop]
+        c = ring.mean(axis=0)
+        n = np.linalg.svd(ring - c, full_matrices=False)[2][-1]
+        centres.append(c)
+        normals.append(n if n @ (c - middle) >= 0 else -n)
+    return np.reshape(centres, (-1, 3)), np.reshape(normals, (-1, 3))

@@ -30,6 +30,20 @@ Key = tuple[str, str]          # (subject id, structure)
 SHAPE_ARRAYS = ("verts", "faces", "evecs", "evals", "vertex_areas", "normals")
 
 
+def read_shape_file(path: Path, subject_id: str, structure: str, anchor: np.ndarray | None = None) -> Shape:
+    """The shape cached in ``path`` (:meth:`Shape.to_arrays`), with its ids and anchor; a missing or
+    unreadable file is an error that names it."""
+    arrays = load_npz(path, SHAPE_ARRAYS)
+    if arrays is None:
+        raise KneeFMError("the cached shape file is missing or unreadable (was the cache folder cleared during "
+                          "the run?): run again to rebuild it", path=str(path), subject=subject_id,
+                          structure=structure)
+    shape = Shape.from_arrays(arrays)
+    shape.subject_id, shape.structure = subject_id, structure
+    shape.anchor = anchor
+    return shape
+
+
 class ShapeStore(Mapping):
     """``(subject, structure) -> Shape``: from ``files`` (cache files, read on demand) or ``shapes``
     (held). ``anchors``: subject id -> ``(a, 3)`` anchor points or None, attached to each shape
@@ -58,16 +72,7 @@ class ShapeStore(Mapping):
         return shape
 
     def _read(self, key: Key, path: Path) -> Shape:
-        arrays = load_npz(path, SHAPE_ARRAYS)
-        subject_id, structure = key
-        if arrays is None:
-            raise KneeFMError("the cached shape file is missing or unreadable (was the cache folder cleared during "
-                              "the run?): run again to rebuild it", path=str(path), subject=subject_id,
-                              structure=structure)
-        shape = Shape.from_arrays(arrays)
-        shape.subject_id, shape.structure = subject_id, structure
-        shape.anchor = self.anchors.get(subject_id)
-        return shape
+        return read_shape_file(path, *key, self.anchors.get(key[0]))
 
     @property
     def _entries(self) -> dict:

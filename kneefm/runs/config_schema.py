@@ -277,6 +277,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "shape.target_faces": COUNT,
     "shape.smooth_sigma_mm": NON_NEGATIVE,
     "shape.bone_grid_mm": Number(low=0, open_low=True, nullable=True),
+    "shape.common_fov_margin_mm": Number(low=0, nullable=True),
     "shape.k": COUNT,
     # conf/data (kneefm.runs.datasets.build_dataset, kneefm.data.folder, the phantom)
     "data.kind": OneOf(_registry("kneefm.data.layouts", "KINDS")),

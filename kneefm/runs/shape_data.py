@@ -11,6 +11,7 @@ from torch.utils.data import DataLoader
 
 from kneefm.data.folder import LabelMapFolder
 from kneefm.descriptors.store import DescriptorStore
+from kneefm.geometry.common_extent import cut_to_common_extent
 from kneefm.geometry.pipeline import ShapeParams, prepare_shape_store
 from kneefm.geometry.shape import Shape
 from kneefm.geometry.shape_store import ShapeStore
@@ -36,7 +37,7 @@ class ShapeDataModule(pl.LightningDataModule):
 
     def __init__(self, dataset: LabelMapFolder, structures: tuple[str, ...], shape_params: ShapeParams,
                  descriptor: DescriptorSpec | None = None, cache_dir: str | Path | None = None,
-                 n_jobs: int = 1, template: str = "auto"):
+                 n_jobs: int = 1, template: str = "auto", common_fov_margin_mm: float | None = None):
         super().__init__()
         self.dataset = dataset
         self.structures = tuple(structures)
@@ -45,6 +46,7 @@ class ShapeDataModule(pl.LightningDataModule):
         self.cache_dir = cache_dir
         self.n_jobs = n_jobs
         self.requested_template = template
+        self.common_fov_margin_mm = common_fov_margin_mm
         self.shapes: ShapeStore | dict[tuple[str, str], Shape] = {}
         # (subject, structure) -> (n, d) float32; read from the cache on demand (DescriptorStore)
         self.descriptors: DescriptorStore | dict = {}
@@ -64,6 +66,10 @@ class ShapeDataModule(pl.LightningDataModule):
         # read back from the cache on demand (ShapeStore): a cohort's shapes are GBs
         self.shapes = prepare_shape_store(self.dataset, self.dataset.ids, self.structures, self.shape_params,
                                           self.cache_dir, n_jobs=self.n_jobs)
+        if self.common_fov_margin_mm is not None:   # every shape cut to what every image holds
+            self.shapes = cut_to_common_extent(self.dataset, self.shapes, self.template_id,
+                                               float(self.common_fov_margin_mm), self.shape_params.k,
+                                               self.cache_dir, self.n_jobs)
         if self.descriptor.name:
             cache = Path(self.cache_dir) / "descriptors" if self.cache_dir else None
             self.descriptors = DescriptorStore.compute(self.shapes, self.descriptor.name, self.descriptor.params,

@@ -93,7 +93,8 @@ def run(cfg: DictConfig) -> float | None:
         dataset, structures, shape_params_from(cfg),
         DescriptorSpec(cfg.descriptor.name, OmegaConf.to_container(cfg.descriptor.params, resolve=True))
         if method_cls.needs_descriptors else None,
-        cache_dir=cfg.paths.cache_dir, n_jobs=int(cfg.n_jobs), template=str(cfg.template))
+        cache_dir=cfg.paths.cache_dir, n_jobs=int(cfg.n_jobs), template=str(cfg.template),
+        common_fov_margin_mm=cfg.shape.get("common_fov_margin_mm"))
     template_id = datamodule.choose_template()
 
     logger = hydra.utils.instantiate(cfg.logger) if cfg.get("logger") else None

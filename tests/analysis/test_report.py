@@ -232,3 +232,26 @@ def test_cropped_reconstruction_dice_equals_whole_grid_dice(rng, sphere_mesh):
                     reconstruction_dice(aligned, reg.faces, r, t, 1.0, lm, dataset, truth)):
             assert got == pytest.approx(want, abs=1e-12)
     assert want["FC"] == 0.0 and 0.5 < want["FB"] < 1.0                     # the last case: FC off the grid
+
+
+def test_dice_of_a_cut_surface_counts_only_this_side_of_the_cut(rng, sphere_mesh):
+    """A ball's surface cut open by a plane (as a bone cut to the images' common field of view),
+    against the whole ball's mask: Dice on the kept side of the cut is that of the whole ball's
+    reconstruction; the cut-off part of the mask is not counted against it."""
+    from kneefm.analysis.reconstruction_dice import reconstruction_dice
+    from kneefm.geometry.field_of_view import Halfspaces, cut_surface
+
+    _, dataset = sphere_registered(rng, sphere_mesh)
+    sid = next(iter(dataset.centres))
+    lm = dataset.read(sid)
+    unit, faces = sphere_mesh
+    whole = unit * dataset.radii[sid]["FB"] + dataset.centres[sid]["FB"]
+    top = dataset.centres[sid]["FB"][2] + 0.4 * dataset.radii[sid]["FB"]
+    verts, cut_faces, _ = cut_surface(whole, faces, Halfspaces([[0.0, 0.0, 1.0]], [top]))
+    identity = (np.eye(3), np.zeros(3), 1.0)
+    whole_dice = reconstruction_dice({"FB": whole}, {"FB": faces}, *identity, lm, dataset)["FB"]
+    cut_dice = reconstruction_dice({"FB": verts}, {"FB": cut_faces}, *identity, lm, dataset)["FB"]
+    truth = dataset.structure_mask(lm, "FB")
+    naive = dice(voxelize_mesh(verts, cut_faces, lm.labels.shape, lm.affine), truth)
+    assert whole_dice > 0.85 and naive < whole_dice - 0.05
+    assert cut_dice == pytest.approx(whole_dice, abs=0.03)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import open3d as o3d
 import pytest
@@ -170,8 +172,19 @@ def test_bad_inputs_raise_clear_errors():
     with pytest.raises(KneeFMError, match="distinct"):
         combine_masks({"FB": np.ones((2, 2, 2), bool), "TB": np.ones((2, 2, 2), bool)},
                       {"FB": 1, "TB": 1})
-    with pytest.warns(RuntimeWarning, match="not closed"):
-        voxelize_mesh(verts, faces[10:], (5, 5, 5))
+
+
+
+def test_an_open_surface_is_capped_before_voxelising():
+    """A torus with a hole cut in it voxelises, capped, as the whole torus but near the hole."""
+    verts, faces = torus_mesh(np.zeros(3))
+    grid = np.diag([0.5, 0.5, 0.5, 1.0])
+    grid[:3, 3] = -7.25                                              # the torus (radius 8.5 mm) in the middle
+    whole = voxelize_mesh(verts, faces, (30, 30, 30), grid)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                               # capped: no "not closed" warning
+        holed = voxelize_mesh(verts, faces[10:], (30, 30, 30), grid)
+    assert whole.sum() > 500 and np.sum(whole != holed) <= 0.01 * whole.sum()
 
 
 @pytest.mark.parametrize("oblique", [False, True])
@@ -200,3 +213,28 @@ def test_cropped_structures_equal_combined_full_grid_masks(oblique):
     assert np.array_equal(full, ref) and box.size < ref.size
     lo, box = voxelize_structures_cropped({"TCM": meshes["TCM"]}, shape, aff, labels)
     assert box.shape == (0, 0, 0)
+
+
+def test_inside_cuts_is_the_inner_side_of_each_cut_plane_on_an_oblique_grid():
+    from kneefm.evaluation.voxelize import inside_cuts
+    from kneefm.geometry.field_of_view import Halfspaces, cut_surface
+    from kneefm.geometry.mesh_ops import boundary_planes
+    from tests.helpers.meshes import icosphere
+
+    aff = oblique_affine()
+    middle = np.array([11.0, 7.0, 11.0]) @ aff[:3, :3].T + aff[:3, 3]
+    verts, faces = icosphere(4, 8.0)
+    normal = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    v, f, _ = cut_surface(verts, faces, Halfspaces([normal], [4.0]))
+    v = v + middle
+    centres, normals = boundary_planes(v, f)
+    assert len(centres) == 1
+    assert np.degrees(np.arccos(min(1.0, normals[0] @ normal))) < 3      # the cut's plane, out of the cut
+    assert 3.0 < (centres[0] - middle) @ normal <= 4.0
+    box = (slice(2, 20), slice(0, 15), slice(5, 17))
+    idx = np.stack(np.meshgrid(*[np.arange(b.start, b.stop) for b in box], indexing="ij"), -1)
+    world = idx @ aff[:3, :3].T + aff[:3, 3]
+    got = inside_cuts(v, f, aff, box)
+    np.testing.assert_array_equal(got, (world - centres[0]) @ normals[0] <= 0)
+    assert 0 < got.sum() < got.size
+    assert inside_cuts(verts, faces, aff, box) is None                # closed: nothing to cut
