@@ -69,6 +69,25 @@ def test_icp_run_on_tiny_phantom_writes_the_contracted_outputs(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_run_cut_to_the_images_common_field_of_view(tmp_path):
+    """``shape.common_fov_margin_mm``: the bones' template is cut open where the shortest image ends,
+    the cartilage is left whole, and the SSM stage (Dice of the open bones included) runs on it."""
+    from kneefm.geometry.mesh_ops import boundary_loops
+
+    proc = _train(tmp_path, "method=icp", "structure=all", *TINY, "shape.common_fov_margin_mm=3")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "common field of view: the template's FB keeps" in proc.stderr + proc.stdout
+    run = _run_dir(tmp_path, "icp_all")
+    reg = np.load(run / "registered.npz")
+    assert len(boundary_loops(reg["FB_template_faces"])) >= 1 and len(boundary_loops(reg["TB_template_faces"])) >= 1
+    assert all(boundary_loops(reg[f"{s}_template_faces"]) == [] for s in ("FC", "TCM", "TCL"))
+    metrics = json.loads((run / "metrics.json").read_text())["test"]
+    assert 0.2 < metrics["FB"]["error_mean_mm"] < 10.0
+    dice = json.loads((run / "ssm.json").read_text())["models"]["pca_pdm"]["fit"]["dice"]["per_structure"]
+    assert dice["FB"] > 0.85 and dice["TB"] > 0.8
+
+
+@pytest.mark.slow
 def test_folder_of_unseen_label_maps_with_other_spacing_origin_and_orientation(tmp_path):
     """Phantom label arrays rewritten with an oblique, anisotropic, flipped grid: a dataset never seen."""
     from scipy.spatial.transform import Rotation
