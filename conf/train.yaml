@@ -39,7 +39,7 @@ shape:
   bone_grid_mm: 1.2
   k: 35
   # cut every shape to the part of the knee that every image of the cohort holds, shrunk by this
-  # many mm (the femoral and tibial shafts end where each scan ends; kneefm/geometry/common_extent.py);
+  # many mm (the femoral and tibial shafts end where each scan ends; kneefm/correspondence/common_extent.py);
   # null: shapes whole
   common_fov_margin_mm: null
 # reuse a cached registration (same data, method, template, shapes, seed) instead of recomputing it

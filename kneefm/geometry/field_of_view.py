@@ -3,7 +3,7 @@
 A bone in a knee MRI is cut where the image ends: the femoral shaft at the top of the field of
 view, the tibial shaft at the bottom. Where the cut falls on the bone changes from scan to scan
 (pose, size, how the scan was planned), so a template vertex on its shaft may have no
-counterpart on a subject whose image ends lower. :mod:`kneefm.geometry.common_extent` cuts every
+counterpart on a subject whose image ends lower. :mod:`kneefm.correspondence.common_extent` cuts every
 bone to the part that all images of a cohort hold; this module gives it the geometry.
 
 **The box.** Voxel centres have indices ``0 .. n_a - 1`` along each axis ``a``; a label map's

@@ -11,7 +11,7 @@ from torch.utils.data import DataLoader
 
 from kneefm.data.folder import LabelMapFolder
 from kneefm.descriptors.store import DescriptorStore
-from kneefm.geometry.common_extent import cut_to_common_extent
+from kneefm.correspondence.common_extent import cut_to_common_extent
 from kneefm.geometry.pipeline import ShapeParams, prepare_shape_store
 from kneefm.geometry.shape import Shape
 from kneefm.geometry.shape_store import ShapeStore

@@ -30,7 +30,8 @@ def test_the_box_is_the_voxel_cells_and_the_margin_shrinks_it_by_mm():
         # depth of a voxel centre: brute force, its distance (mm) to each face plane along the face's normal
         rng = np.random.default_rng(0)
         idx = rng.uniform([-0.5] * 3, np.array(shape) - 0.5, size=(200, 3))
-        spacing_normal = 1.0 / np.linalg.norm(np.linalg.inv(affine[:3, :3]), axis=1)   # mm per index step, normal to a face
+        # mm per index step, normal to a face
+        spacing_normal = 1.0 / np.linalg.norm(np.linalg.inv(affine[:3, :3]), axis=1)
         brute = np.minimum(idx + 0.5, np.array(shape) - 0.5 - idx) * spacing_normal
         np.testing.assert_allclose(box.depth(_world(affine, idx)), brute.min(axis=1), atol=1e-9)
         np.testing.assert_allclose(field_of_view(affine, shape, 2.5).depth(_world(affine, idx)),

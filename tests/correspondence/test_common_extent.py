@@ -5,7 +5,7 @@ import pytest
 
 from kneefm.data.phantom.ground_truth import PhantomGroundTruth
 from kneefm.errors import KneeFMError
-from kneefm.geometry.common_extent import common_region, cut_to_common_extent, subject_field_of_view
+from kneefm.correspondence.common_extent import common_region, cut_to_common_extent, subject_field_of_view
 from kneefm.geometry.field_of_view import field_of_view
 from kneefm.geometry.meshing import MeshingParams
 from kneefm.geometry.pipeline import ShapeParams, prepare_shape_store

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from kneefm.cache import cached_npz, content_hash
+from kneefm.correspondence.knee_frame import knee_alignment
 from kneefm.errors import KneeFMError
 from kneefm.geometry.field_of_view import Halfspaces, cut_surface, field_of_view
 from kneefm.geometry.shape import Shape
@@ -57,7 +58,8 @@ log = logging.getLogger(__name__)
 WARN_KEPT_SHARE = 0.7
 
 
-def subject_field_of_view(dataset, subject_id: str, cache_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
+def subject_field_of_view(dataset, subject_id: str,
+                          cache_dir: str | Path | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The subject's label-map affine (4, 4) (as read: mirrored if the subject is) and image shape
     (3,), cached per subject as ``shapes/fov_<key>.npz`` (reading a label map costs ~0.1 s)."""
     if getattr(dataset, "surface", None) is not None or not hasattr(dataset, "read"):
@@ -141,7 +143,6 @@ def _cut_subject_task(sources: list, subject_id: str, structures: tuple[str, ...
 def knee_alignments(anchors: dict[str, np.ndarray | None], template_id: str, n_jobs: int = 1) -> dict[str, np.ndarray]:
     """``T_s`` (4, 4) template -> subject for every subject of ``anchors`` (the identity for the
     template), in parallel; every subject needs its anchor (both bones)."""
-    from kneefm.correspondence.knee_frame import knee_alignment
     from kneefm.parallel import parallel_map
 
     subject_ids = list(anchors)
@@ -200,7 +201,8 @@ def _log_kept(whole, cut, template_id: str, structures, fields: dict[str, Halfsp
                      100 * share)
             continue
         verts = whole[(template_id, s)].verts
-        inside = {sid: float(fov.in_source_frame(alignments[sid]).contains(verts).mean()) for sid, fov in fields.items()}
+        inside = {sid: float(fov.in_source_frame(alignments[sid]).contains(verts).mean())
+                  for sid, fov in fields.items()}
         lowest = sorted(inside, key=inside.get)[:5]
         log.warning("common field of view: the template's %s keeps only %d of %d vertices (%.0f %%); the images that "
                     "hold least of it: %s", s, n_cut, n_whole, 100 * share,
