@@ -10,7 +10,8 @@ Pipeline for one subject:
    surface they touch). Per iteration: (i) for each structure, every model vertex's nearest
    mesh vertex and every mesh vertex's nearest model vertex, averaged per model vertex into a
    virtual target; (ii) rigid Procrustes (no reflection) of the instance onto the virtual
-   targets; (iii) exact or regularised shape step (:func:`kneefm.ssm.fit_shape`) in the model
+   targets (a model structure cut to the images' common field of view ignores the target points
+   nearest its cut, which lie past it); (iii) exact or regularised shape step (:func:`kneefm.ssm.fit_shape`) in the model
    frame. Initial pose: identity rotation, centroids matched (the paper's initialisation from
    the centroid). Stops when the symmetric mean closest-point distance changes by < ``tol``;
 3. the fitted instance (template faces) voxelised on the subject's grid
@@ -32,6 +33,7 @@ import numpy as np
 
 from kneefm.errors import KneeFMError
 from kneefm.evaluation import refine_label_map, voxelize_structures
+from kneefm.geometry.mesh_ops import boundary_loops
 from kneefm.geometry.meshing import MeshingParams, mask_to_mesh
 from kneefm.ssm.fitting import fit_pose_and_shape
 from kneefm.ssm.model import ShapeModel
@@ -76,6 +78,17 @@ def segmentation_meshes(labels: np.ndarray, affine: np.ndarray, label_values: di
     return meshes, skipped
 
 
+def model_rim(model: ShapeModel) -> np.ndarray:
+    """(n,) bool: the model's vertices on the boundary of an open structure (a bone cut to the
+    images' common field of view, ``shape.common_fov_margin_mm``); all False for closed ones."""
+    rim = np.zeros(model.n_points, dtype=bool)
+    for s, faces in model.faces.items():
+        if s in model.slices and len(faces):
+            for loop in boundary_loops(faces):
+                rim[model.slices[s].start + loop] = True
+    return rim
+
+
 def fit_structures(model: ShapeModel, meshes: dict, reg_weight: float = 0.0, form: str = "map",
                    n_modes: int | None = None, max_iter: int = 50, tol: float = 1e-5) -> StructureFit:
     """Pose + shape fit to unregistered per-structure point clouds (module docstring, step 2):
@@ -87,7 +100,7 @@ def fit_structures(model: ShapeModel, meshes: dict, reg_weight: float = 0.0, for
     t0 = time.perf_counter()
     targets = {s: m[0] if isinstance(m, tuple) else m for s, m in meshes.items()}
     fit = fit_pose_and_shape(model, targets, reg_weight=reg_weight, form=form, n_modes=n_modes,
-                             max_iter=max_iter, tol=tol)
+                             max_iter=max_iter, tol=tol, rim=model_rim(model))
     return StructureFit(fit.points, fit.b, fit.rotation, fit.translation, fit.observed, fit.history, fit.n_iter,
                         fit.converged, time.perf_counter() - t0)
 

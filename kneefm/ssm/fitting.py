@@ -275,8 +275,8 @@ def _closest_point_targets(model: ShapeModel, target_points, observed) -> tuple[
 def fit_pose_and_shape(model: ShapeModel, target_points, observed=None, reg_weight: float = 0.0,
                        form: str = "map", weighted: bool = True, n_modes: int | None = None,
                        max_iter: int = 100, tol: float = 1e-7, symmetric: bool = True,
-                       init_rotation: np.ndarray | None = None, init_translation: np.ndarray | None = None
-                       ) -> PoseShapeFit:
+                       init_rotation: np.ndarray | None = None, init_translation: np.ndarray | None = None,
+                       rim: np.ndarray | None = None) -> PoseShapeFit:
     """Fit pose (rigid) and shape to unregistered points (Eq. 14) by alternating closest points,
     Procrustes and :func:`fit_shape`.
 
@@ -284,7 +284,10 @@ def fit_pose_and_shape(model: ShapeModel, target_points, observed=None, reg_weig
     or ``{structure: (m_S, 3)}`` (e.g. meshes of a segmentation), each matched only against its
     own structure's rows (structures outside the model are ignored). Each model row's virtual
     target is the mean of its closest target point and (``symmetric``) of the target points
-    whose closest model row it is. Initial pose: ``init_rotation`` (identity) and a translation
+    whose closest model row it is; ``rim`` (bool per model vertex, (n,)): the vertices on the cut
+    of an open structure (a bone cut to the images' common field of view), whose nearest target
+    points are left out of that symmetric term, so that a target longer than the model (the
+    segmentation's whole shaft) does not pull the cut along it. Initial pose: ``init_rotation`` (identity) and a translation
     matching centroids unless given. Stops when the symmetric closest-point distance (per
     structure, weighted by vertex count) changes by less than ``tol`` (relative).
 
@@ -301,6 +304,7 @@ def fit_pose_and_shape(model: ShapeModel, target_points, observed=None, reg_weig
     else:
         trans = np.asarray(init_translation, dtype=np.float64)
     trees = [cKDTree(t) for _, t in groups]
+    on_rim = np.zeros(len(rows), bool) if rim is None else np.asarray(rim, dtype=bool).reshape(-1)[rows]
     history, converged, it = [], False, 0
     for it in range(1, max_iter + 1):
         xt = x @ rot.T + trans
@@ -313,8 +317,10 @@ def fit_pose_and_shape(model: ShapeModel, target_points, observed=None, reg_weig
             dist = float(d1.mean())
             if symmetric:
                 d2, i2 = cKDTree(xs).query(tgt)
+                keep = ~on_rim[pos][i2]            # target points nearest a cut lie past it: not the model's
+                d2, i2, near = d2[keep], i2[keep], tgt[keep]
                 for k in range(3):
-                    acc[:, k] += np.bincount(i2, weights=tgt[:, k], minlength=len(xs))
+                    acc[:, k] += np.bincount(i2, weights=near[:, k], minlength=len(xs))
                 cnt += np.bincount(i2, minlength=len(xs))
                 dist = 0.5 * (dist + float(d2.mean()))
             virtual[pos] = acc / cnt[:, None]

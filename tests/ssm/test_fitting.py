@@ -164,3 +164,31 @@ def test_pose_and_shape_recovers_rigid_motion_and_shape(rng):
     # regularised variant still aligns, and shrinks b
     reg = fit_pose_and_shape(model, target, reg_weight=1e3, max_iter=100)
     assert np.linalg.norm(reg.b) < np.linalg.norm(fit.b)
+
+
+def test_a_model_cut_open_fits_a_longer_target_without_being_pulled_along_it():
+    """A bone model cut where the images end (an open surface) fitted to a target that goes on past
+    the cut (a segmentation's whole shaft): with its rim the true pose and shape are a fixed point
+    of the fit; without it the target points past the cut, all nearest the rim, pull the model
+    along the shaft and deform it."""
+    from kneefm.applications.seg_regularisation import model_rim
+    from kneefm.geometry.field_of_view import Halfspaces, cut_surface
+    from tests.helpers.meshes import icosphere
+
+    unit, faces = icosphere(4, 1.0)
+    bone = unit * np.array([12.0, 9.0, 40.0])
+    bone[:, 0] *= 1 + 0.3 * np.exp(-((unit[:, 2] + 0.6) ** 2) / 0.05)    # a condyle-like bulge, no symmetry
+    verts, cut_faces, kept = cut_surface(bone, faces, Halfspaces([[0.0, 0.0, 1.0]], [10.0]))
+    n = len(verts)
+    mode = np.c_[verts[:, 0], np.zeros(n), np.zeros(n)].reshape(-1)
+    model = ShapeModel(verts.reshape(-1), (mode / np.linalg.norm(mode))[:, None], np.array([50.0]),
+                       {"FB": slice(0, n)}, faces={"FB": cut_faces})
+    rim = model_rim(model)
+    assert 0 < rim.sum() < 0.1 * n
+    t0 = np.array([3.0, -2.0, 4.0])
+    target = {"FB": bone + t0}                                    # the whole bone, 30 mm more shaft
+    with_rim = fit_pose_and_shape(model, target, max_iter=200, tol=1e-12, rim=rim, init_translation=t0)
+    np.testing.assert_allclose(with_rim.translation, t0, atol=1e-6)
+    np.testing.assert_allclose(with_rim.b, 0.0, atol=1e-6)
+    pulled = fit_pose_and_shape(model, target, max_iter=200, tol=1e-12, init_translation=t0)
+    assert pulled.translation[2] - t0[2] > 0.1 and abs(pulled.b[0]) > 0.3     # up the shaft, and deformed
