@@ -85,6 +85,19 @@ def test_a_run_cut_to_the_images_common_field_of_view(tmp_path):
     assert 0.2 < metrics["FB"]["error_mean_mm"] < 10.0
     dice = json.loads((run / "ssm.json").read_text())["models"]["pca_pdm"]["fit"]["dice"]["per_structure"]
     assert dice["FB"] > 0.85 and dice["TB"] > 0.8
+    # experiments/common_fov.py against a whole run of the same data: the whole run's own error,
+    # the cut template a part of the whole one
+    proc = _train(tmp_path, "method=icp", "structure=FB", *TINY, "callbacks.ssm=null")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    from experiments.common_fov import compare, find_runs
+
+    runs = find_runs([tmp_path / "logs"])
+    assert set(runs) == {("icp", s, True) for s in ("FB", "TB", "FC", "TCM", "TCL")} | {("icp", "FB", False)}
+    (row,) = compare(runs)
+    whole = json.loads((runs[("icp", "FB", False)] / "metrics.json").read_text())["test"]["FB"]["error_mean_mm"]
+    assert row["structure"] == "FB" and 0.5 < row["kept"] < 1.0
+    assert float(row["whole"].split(" / ")[0]) == pytest.approx(whole, abs=0.006)
+    assert row["cut_mean"] == pytest.approx(metrics["FB"]["error_mean_mm"], abs=1e-3)
 
 
 @pytest.mark.slow
