@@ -52,14 +52,22 @@ ROWS: dict[str, tuple[str, list[str]]] = {
                           ["method=deep_fmap", "model.partial_area_ratio=0.8"]),
     "deep_fmap_tta5": ("... 5 steps of test-time adaptation per pair", ["method=deep_fmap", "model.tta_steps=5"]),
 }
-QUICK = ["data.n_subjects=20", "trainer.max_steps=150", "model.n_train_subjects=14"]
+QUICK = ["data.n_subjects=20", "trainer.max_steps=150"]
+#: --quick's settings of the learned rows only (a classical method's config has no ``model``)
+QUICK_LEARNED = ["model.n_train_subjects=14"]
+
+
+def quick_overrides(name: str) -> list[str]:
+    """--quick's overrides for row ``name``."""
+    learned = any(o in ("method=fmnet", "method=deep_fmap") for o in ROWS[name][1])
+    return QUICK + (QUICK_LEARNED if learned else [])
 
 
 def run_row(name: str, overrides: list[str], args) -> tuple[Path | None, float]:
     """``train.py`` for one row; returns (its run directory, wall seconds)."""
     tag = f"ablation_{name}"
     cmd = [sys.executable, str(C.ROOT / "train.py"), *ROWS[name][1], "structure=all", "callbacks.ssm=null",
-           f"task_name={tag}", f"paths.log_dir={args.logs}", *(QUICK if args.quick else []), *overrides]
+           f"task_name={tag}", f"paths.log_dir={args.logs}", *(quick_overrides(name) if args.quick else []), *overrides]
     t0 = time.perf_counter()
     rc = subprocess.call(cmd, cwd=C.ROOT)
     seconds = time.perf_counter() - t0
@@ -98,7 +106,7 @@ def pivot(rows: list[dict], value: str) -> list[dict]:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
-    p.add_argument("--quick", action="store_true", help=f"overrides {QUICK}")
+    p.add_argument("--quick", action="store_true", help=f"overrides {QUICK} (learned rows also {QUICK_LEARNED})")
     p.add_argument("--logs", default=str(C.ROOT / "logs"))
     p.add_argument("--out", default=str(C.ROOT / "experiments" / "outputs" / "correspondence_ablation"))
     p.add_argument("overrides", nargs="*", help="extra train.py overrides for every row (after --)")

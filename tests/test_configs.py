@@ -78,3 +78,15 @@ def test_bad_ssm_settings_are_named(override, message):
     validate_ssm(_compose("train", [])["ssm"])                 # the defaults are valid
     with pytest.raises(KneeFMError, match=message):
         validate_ssm(_compose("train", [f"+{override}" if "wieght" in override else override])["ssm"])
+
+
+def test_every_row_of_the_correspondence_ablation_composes_quick_or_not():
+    """experiments/correspondence_ablation.py: each row's overrides, with and without --quick, are a
+    valid train.py configuration (a classical row has no ``model`` to set)."""
+    from experiments.correspondence_ablation import ROWS, quick_overrides
+    from kneefm.runs.config_schema import validate_config
+
+    for name, (_, overrides) in ROWS.items():
+        for extra in ([], quick_overrides(name)):
+            cfg = _compose("train", [*overrides, "structure=all", "callbacks.ssm=null", *extra])
+            validate_config(cfg)
