@@ -5,7 +5,10 @@ published number is measured on, so a speed-up of the generator (or anything it 
 change a single voxel or float. The SHA-256 digests below were computed with the code BEFORE the
 generator speed-up (git HEAD of kneefm issue 13, ``generate_subject`` unchanged since), on the
 small 1 mm grid (both error presets) and on the full default grid (subject 0). Regenerate them only for an intended, documented
-change of the phantom's content (and bump ``PHANTOM_VERSION``).
+change of the phantom's content (and bump ``PHANTOM_VERSION``). They are of numpy's AVX2 code path
+(:data:`ABOVE_AVX2`): on an AVX-512 machine numpy's SIMD functions round differently in the last
+bit and a few voxels of some subjects differ, so a phantom generated there is not bit for bit the
+one generated on an AVX2 machine.
 
 The fast voxel helpers of :mod:`kneefm.data.phantom.voxel_ops` are also tested against
 ``scipy.ndimage`` (the brute-force reference) on random masks, edges and empty masks included.
@@ -49,10 +52,44 @@ CONFIGS = {"small": SMALL,
            "default": {}}
 
 
+#: numpy's SIMD dispatch targets above AVX2. Its transcendental functions round differently in the
+#: last bit on AVX-512 (measured: on an AVX-512 machine two of the four subjects differ), so the
+#: digests are of the AVX2 code path: the generation runs in a subprocess with these disabled
+#: (``NPY_DISABLE_CPU_FEATURES``; a no-op where the machine lacks them).
+ABOVE_AVX2 = "X86_V4 AVX512_ICL AVX512_SPR"
+
+_DIGESTS = """
+import json, sys
+from numpy._core._multiarray_umath import __cpu_features__
+from kneefm.data.phantom import PhantomConfig, generate_subject
+from tests.data.test_phantom_pinned import CONFIGS, PINNED, subject_digest
+if not __cpu_features__.get("X86_V3"):
+    print(json.dumps(None)); sys.exit()
+print(json.dumps({f"{c}/{i}": subject_digest(*generate_subject(i, PhantomConfig(**CONFIGS[c]))) for c, i in PINNED}))
+"""
+
+
+@pytest.fixture(scope="module")
+def avx2_digests() -> dict[str, str]:
+    import json
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, NPY_DISABLE_CPU_FEATURES=ABOVE_AVX2, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, "-c", _DIGESTS], cwd=root, env=env, capture_output=True, text=True,
+                         timeout=600, check=True)
+    digests = json.loads(out.stdout.strip().splitlines()[-1])
+    if digests is None:
+        pytest.skip("this CPU has no AVX2: the pinned digests are of numpy's AVX2 code path")
+    return digests
+
+
 @pytest.mark.parametrize("config,index", list(PINNED))
-def test_generated_subject_matches_pinned_digest(config, index):
-    out = generate_subject(index, PhantomConfig(**CONFIGS[config]))
-    assert subject_digest(*out) == PINNED[(config, index)]
+def test_generated_subject_matches_pinned_digest(config, index, avx2_digests):
+    assert avx2_digests[f"{config}/{index}"] == PINNED[(config, index)]
 
 
 # --- the fast voxel helpers against scipy.ndimage (brute-force reference) -----------------------------
