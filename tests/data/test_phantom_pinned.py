@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from kneefm.data.phantom import PhantomConfig, generate_subject
 from kneefm.data.phantom.voxel_ops import CUBE, bounding_box, crop_box, cube_dilate, cube_erode
 from kneefm.data.plausibility import label_statistics
 
@@ -61,7 +60,6 @@ ABOVE_AVX2 = "X86_V4 AVX512_ICL AVX512_SPR"
 _DIGESTS = """
 import json, sys
 from numpy._core._multiarray_umath import __cpu_features__
-from kneefm.data.phantom import PhantomConfig, generate_subject
 from tests.data.test_phantom_pinned import CONFIGS, PINNED, subject_digest
 if not __cpu_features__.get("X86_V3"):
     print(json.dumps(None)); sys.exit()
