@@ -60,6 +60,7 @@ ABOVE_AVX2 = "X86_V4 AVX512_ICL AVX512_SPR"
 _DIGESTS = """
 import json, sys
 from numpy._core._multiarray_umath import __cpu_features__
+from kneefm.data.phantom import PhantomConfig, generate_subject
 from tests.data.test_phantom_pinned import CONFIGS, PINNED, subject_digest
 if not __cpu_features__.get("X86_V3"):
     print(json.dumps(None)); sys.exit()
