@@ -296,7 +296,6 @@ def voxelize_structures_cropped(meshes: Mapping[str, tuple], shape, affine=None,
     return lo, out
 
 
-__all__ = ["voxelize_mesh", "voxelize_structures", "voxelize_structures_cropped", "combine_masks"]
 
 
 def inside_cuts(verts: np.ndarray, faces: np.ndarray, affine: np.ndarray,
@@ -318,3 +317,6 @@ def inside_cuts(verts: np.ndarray, faces: np.ndarray, affine: np.ndarray,
         value = (g[0] * axes[0])[:, None, None] + (g[1] * axes[1])[None, :, None] + (g[2] * axes[2])[None, None, :]
         inside &= value + float(n @ (t - c)) <= 0.0
     return inside
+
+
+__all__ = ["voxelize_mesh", "voxelize_structures", "voxelize_structures_cropped", "combine_masks", "inside_cuts"]
