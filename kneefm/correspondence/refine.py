@@ -187,8 +187,10 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
 
     Sizes grow ``k -> k + step`` (both sides) from ``k_start`` (default: ``C``'s size; a larger
     ``C`` is truncated to its upper-left block) to ``k_max`` (default: the smaller number of
-    eigenpairs of the two shapes); then ``n_iter`` further iterations at ``k_max``. Intermediate
-    iterations are sub-sampled as in :func:`icp_refine`; the last point map uses all vertices.
+    eigenpairs of the two shapes); then ``n_iter`` further iterations at ``k_max``, which stop as
+    soon as the point map repeats (:func:`iterate_to_cycle`: the result of all ``n_iter``, exactly).
+    Intermediate iterations are sub-sampled as in :func:`icp_refine`; the last point map uses all
+    vertices.
 
     Shapes:
         C: (k_dst, k_src) -> C: (k_max, k_max), t2s: (n_src,) int64.
@@ -206,7 +208,6 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
     sizes = list(range(min(k_src, k_dst) + step, k_max + 1, step))
     if not sizes or sizes[-1] != k_max:
         sizes.append(k_max)
-    sizes += [k_max] * int(n_iter)
     sub_src = sample_vertices(shape_src, n_samples)
     sub_dst = sample_vertices(shape_dst, None if n_samples is None else 2 * n_samples)
     weights = sample_cell_areas(shape_src, sub_src)
@@ -217,6 +218,13 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
     for k in sizes:
         C = steps.fmap(t2s, k, k)
         t2s = steps.pointmap(C)
+
+    def step_at_k_max(t2s):
+        C = steps.fmap(t2s, k_max, k_max)
+        return C, steps.pointmap(C)
+
+    # the iterations at k_max are a deterministic recursion of t2s, as ICP's: exact early exit
+    C, t2s = iterate_to_cycle(step_at_k_max, C, t2s, int(n_iter))
     if sub_src is not None or sub_dst is not None:
         t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
     return C, t2s

@@ -137,6 +137,37 @@ def test_zoomout_equals_the_previous_loop(deformed_pair):
     np.testing.assert_allclose(C_new, C_ref, rtol=0, atol=1e-13)
 
 
+def _plain_zoomout(C, T, S, k_max, step, n_iter, n_samples):
+    """ZoomOut with every one of its ``n_iter`` iterations at ``k_max`` run (no early exit)."""
+    from kneefm.correspondence.pointmap import nearest_neighbours
+    from kneefm.correspondence.refine import sample_cell_areas, sample_vertices
+
+    sub_src, sub_dst = sample_vertices(T, n_samples), sample_vertices(S, 2 * n_samples)
+    w = sample_cell_areas(T, sub_src)
+    t2s = sub_dst[nearest_neighbours((S.evecs[:, :C.shape[0]] @ C)[sub_dst], T.evecs[sub_src, :C.shape[1]])]
+    sizes = list(range(C.shape[0] + step, k_max + 1, step))
+    if not sizes or sizes[-1] != k_max:
+        sizes.append(k_max)
+    for k in sizes + [k_max] * n_iter:
+        C = fmap_from_pointmap(t2s, T, S, k, sub_src, w)
+        t2s = sub_dst[nearest_neighbours((S.evecs[:, :k] @ C)[sub_dst], T.evecs[:, :k][sub_src])]
+    return C, nearest_neighbours(S.evecs[:, :k_max] @ C, T.evecs[:, :k_max])
+
+
+@pytest.mark.parametrize("step", [1, 4])
+def test_zoomout_iterations_at_k_max_stop_exactly(deformed_pair, step):
+    """The iterations at k_max end early on a repeated point map with the result of all of them."""
+    from kneefm.correspondence.refine import zoomout_refine
+
+    T, S, perm = deformed_pair
+    C0 = fmap_from_pointmap(perm, T, S, 10) + 0.05
+    for n_iter in (0, 1, 3, 10):
+        C_ref, t_ref = _plain_zoomout(C0, T, S, 20, step, n_iter, 300)
+        C_new, t_new = zoomout_refine(C0, T, S, k_max=20, step=step, n_iter=n_iter, n_samples=300)
+        assert np.array_equal(t_new, t_ref), n_iter
+        np.testing.assert_allclose(C_new, C_ref, rtol=0, atol=1e-13)
+
+
 @pytest.mark.parametrize("seed", range(20))
 def test_iterate_to_cycle_equals_plain_iteration(seed):
     """A random map on a small state space has cycles of every length: the shortcut must land on
