@@ -33,6 +33,9 @@ n_val_pairs: 3
 n_samples: 1000         # soft error: source vertices per step
 n_anchors: 1000         # soft error: target anchors (geodesics precomputed)
 pointmap: features      # features (nearest neighbour of learned features) | fmap (the network's functional map)
+# weight of the learned features in the point-map embedding of the refinement and the precise map
+# (0: spectral embedding and the extrinsic channels only; 1: about the spectral embedding's spread)
+feature_weight: 0.0
 tta_steps: 0            # test-time adaptation: steps of the unsupervised loss per template-subject pair
 tta_lr: 1.0e-3
 ckpt_path: null

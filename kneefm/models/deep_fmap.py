@@ -292,6 +292,14 @@ def unit_rows(F: torch.Tensor) -> np.ndarray:
     return (F / F.norm(dim=1, keepdim=True).clamp_min(1e-12)).double().cpu().numpy()
 
 
+def feature_channels(F: torch.Tensor, shape: Shape, k: int, weight: float) -> np.ndarray:
+    """Learned features as point-map channels, ``(n, c)``: unit rows scaled by
+    ``weight · sqrt(k / area)`` of their own shape, the convention of
+    :func:`~kneefm.correspondence.orientation.extrinsic_channels` (weight 1: about the RMS spread
+    of the spectral embedding ``Phi[:, :k]``; a unit row's squared distances are ``2 - 2 cos``)."""
+    return float(weight) * np.sqrt(k / shape.area) * unit_rows(F)
+
+
 def feature_pointmap(F_template: torch.Tensor, F_subject: torch.Tensor) -> np.ndarray:
     """``t2s`` (n_T,): the subject vertex whose feature is most cosine-similar to each template vertex's."""
     from kneefm.correspondence.pointmap import nearest_neighbours
@@ -309,11 +317,15 @@ class DeepFMapMatcher(FunctionalMapMatcher):
     functional map in the shapes' first ``k`` eigenpairs and goes through the configured
     refinement with the extrinsic point-map channels (``refine``, ``orientation_prior``, ...:
     the parameters of :class:`~kneefm.correspondence.matchers.FunctionalMapMatcher`).
+    ``feature_weight`` > 0 appends the learned features (:func:`feature_channels`) to the
+    point-map embedding of the refinement and of the precise map, so that the final point map is
+    not limited to what the first ``k`` eigenfunctions can tell apart.
 
     Args:
         net: the trained network; inputs: its input names; frame: the template frame;
         k_eig: eigenpairs of the DiffusionNet operators; shot_fn: ``Shape -> (n, 352)`` when
         ``"shot"`` is an input; tta_steps, tta_lr: test-time adaptation (0 = none);
+        feature_weight: the learned features' weight in the point-map embedding (0 = not used);
         loss, partial_area_ratio, coupling_samples: the unsupervised loss used for adaptation, its
         partial mode and vertex samples (:func:`unsupervised_pair_loss`).
     """
@@ -324,7 +336,7 @@ class DeepFMapMatcher(FunctionalMapMatcher):
     def __init__(self, net: DeepFMapNet, inputs, frame: TemplateFrame, k_eig: int = 35, shot_fn=None,
                  pointmap: str = "features", tta_steps: int = 0, tta_lr: float = 1e-3,
                  loss: UnsupervisedFMapLoss | None = None, partial_area_ratio: float | None = None,
-                 coupling_samples: int | None = 1000, **fm_params):
+                 coupling_samples: int | None = 1000, feature_weight: float = 0.0, **fm_params):
         fm_params.setdefault("orientation_prior", DEFAULT_PRIOR)
         super().__init__(**fm_params)
         if pointmap not in POINTMAPS:
@@ -334,6 +346,9 @@ class DeepFMapMatcher(FunctionalMapMatcher):
         self.pointmap, self.tta_steps, self.tta_lr = pointmap, int(tta_steps), float(tta_lr)
         self.loss, self.partial_area_ratio = loss or UnsupervisedFMapLoss(), partial_area_ratio
         self.coupling_samples = coupling_samples
+        if not np.isfinite(feature_weight) or feature_weight < 0:
+            raise KneeFMError(f"deep_fmap feature_weight must be >= 0, got {feature_weight}")
+        self.feature_weight = float(feature_weight)
         self._template: tuple[int, DeepShape, torch.Tensor] | None = None
 
     def solve_fmap(self, A, B, template, subject):
@@ -389,6 +404,11 @@ class DeepFMapMatcher(FunctionalMapMatcher):
         C0 = self.initial_fmap(net, F_T, F_S, deep_t, deep_s)
         t2 = time.perf_counter()
         emb_T, emb_S = self.embedding_channels(template, subject, transform)
+        if self.feature_weight > 0:
+            f_T = feature_channels(F_T, template, self.k, self.feature_weight)
+            f_S = feature_channels(F_S, subject, self.k, self.feature_weight)
+            emb_T = f_T if emb_T is None else np.concatenate([emb_T, f_T], axis=1)
+            emb_S = f_S if emb_S is None else np.concatenate([emb_S, f_S], axis=1)
         C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S)
         t3 = time.perf_counter()
         surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)

@@ -364,6 +364,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "model.lr": POSITIVE,
     "model.augment_rotation_deg": ANGLE_DEG,
     "model.pointmap": OneOf(_registry("kneefm.models.deep_fmap", "POINTMAPS")),
+    "model.feature_weight": NON_NEGATIVE,
     "model.tta_steps": NON_NEGATIVE_COUNT,
     "model.tta_lr": POSITIVE,
     # both learned methods

@@ -106,6 +106,36 @@ def test_zoomout_grows_the_map_to_a_larger_basis_than_the_networks(surface):
     assert np.mean(res.t2s == perm) > 0.99
 
 
+def test_a_large_feature_weight_makes_the_point_map_the_features_nearest_neighbours(surface):
+    """``feature_weight``: the learned features join the point-map embedding. Weighted far above the
+    spectral and extrinsic channels they decide every match, so the final map is the features'
+    nearest-neighbour map; at weight 0 the refined map is a different one on a deformed copy."""
+    from kneefm.models.deep_fmap import feature_channels, feature_pointmap
+
+    T, v, f = surface
+    x = v / np.ptp(v, axis=0).max()
+    v2, f2, _ = permuted_copy(v * (1.0 + 0.15 * np.c_[np.sin(3 * x[:, 1]), np.cos(2 * x[:, 0]), 0 * x[:, 2]]), f, seed=8)
+    S = make(v2, f2, k=20)
+    torch.manual_seed(0)
+    net = DeepFMapNet(input_width(INPUTS), width=16, out_dim=16, n_blocks=2)
+    maps = {}
+    for w in (0.0, 1e4):
+        matcher = DeepFMapMatcher(net, INPUTS, TemplateFrame.of(T), k_eig=20, k=12, feature_weight=w)
+        res = matcher.match(T, S)
+        maps[w] = res.t2s
+    with torch.no_grad():
+        F_T = net.eval().features(matcher.prepare(T, np.eye(4)))
+        F_S = net.features(matcher.prepare(S, invert_rigid(res.extras["transform"])))
+    by_features = feature_pointmap(F_T, F_S)
+    assert np.mean(maps[1e4] == by_features) > 0.99
+    assert np.mean(maps[0.0] == by_features) < 0.9
+    # the channels' scale: unit rows times weight * sqrt(k / area)
+    ch = feature_channels(F_T, T, 12, 2.0)
+    np.testing.assert_allclose(np.linalg.norm(ch, axis=1), 2.0 * np.sqrt(12 / T.area), rtol=1e-6)
+    with pytest.raises(KneeFMError, match="feature_weight"):
+        DeepFMapMatcher(net, INPUTS, TemplateFrame.of(T), k_eig=20, k=12, feature_weight=-1.0)
+
+
 def test_test_time_adaptation_lowers_the_pair_loss_and_leaves_the_network_unchanged(surface):
     T, v, f = surface
     S = make(v * np.array([1.1, 0.95, 1.0]), f, k=20)
