@@ -37,7 +37,9 @@ shape:
   # the femur and tibia are marched on the smoothed mask sampled every ~1.2 mm (the 8000-face
   # bone meshes have ~2 mm edges; kneefm/geometry/meshing.py); null: every voxel
   bone_grid_mm: 1.2
-  k: 35
+  # Laplace-Beltrami eigenpairs every shape stores: the functional maps use their first
+  # method.params.k (35), deep_fmap's ZoomOut grows its map to all of them
+  k: 50
   # cut every shape to the part of the knee that every image of the cohort holds, shrunk by this
   # many mm (the femoral and tibial shafts end where each scan ends; kneefm/correspondence/common_extent.py);
   # null: shapes whole

@@ -233,6 +233,19 @@ def bench_deep_fmap(ctx: Context, repeat: int) -> None:
         matcher.match(t, s)                                  # template features cached
         record("deep_fmap", f"matcher per pair incl. pre-alignment and refinement, tta_steps={tta}",
                timed(lambda: matcher.match(t, s), repeat), "target <= 0.3 s" if tta == 0 else "target <= 2 s")
+    # the refinements side by side on the same pair, on shapes with 50 eigenpairs (ZoomOut grows to them)
+    from kneefm.geometry.pipeline import ShapeParams, compute_shape
+
+    t50, s50 = (compute_shape(ctx.phantom, ctx.phantom.ids[i], "FC", ShapeParams(k=50)) for i in (0, 1))
+    for label, params in (("refine=icp (k=35)", {"refine": "icp"}),
+                          ("refine=zoomout 35 -> 50, step 5", {"refine": "zoomout", "zoomout_k_max": 50,
+                                                              "zoomout_step": 5}),
+                          ("refine=zoomout 35 -> 50, step 5, feature_weight=1",
+                           {"refine": "zoomout", "zoomout_k_max": 50, "zoomout_step": 5, "feature_weight": 1.0})):
+        matcher = DeepFMapMatcher(net.eval(), inputs, TemplateFrame.of(t50), k_eig=35, k=35, **params)
+        matcher.match(t50, s50)
+        record("deep_fmap", f"matcher per pair, {label}", timed(lambda: matcher.match(t50, s50), repeat),
+               "target <= 0.3 s")
 
 
 def bench_ssm(ctx: Context, repeat: int) -> None:

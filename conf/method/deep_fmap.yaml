@@ -5,7 +5,8 @@ defaults:
   - /model@_global_.model: deep_fmap
 name: deep_fmap
 params:
-  k: ${shape.k}
-  refine: icp       # icp | zoomout | none
-  zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
+  k: ${kneefm_min:35,${shape.k}}   # the learned map's basis size: 35, or shape.k when that is smaller
+  refine: zoomout   # icp | zoomout | none
+  zoomout_k_max: ${shape.k} # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
+  zoomout_step: 5   # eigenpairs added per ZoomOut iteration (35 -> 40 -> 45 -> 50, then iterations at 50 until the map repeats)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

@@ -1,7 +1,7 @@
 # Functional map on the Stiefel manifold with a Dirichlet-energy term (paper Eq. 6) + refinement.
 name: fm_optimization
 params:
-  k: ${shape.k}
+  k: ${kneefm_min:35,${shape.k}}   # the map's basis size: 35, or shape.k when that is smaller
   alpha: 1.0e-3
   refine: icp       # icp | zoomout | none
   zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)

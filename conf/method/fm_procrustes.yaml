@@ -1,7 +1,7 @@
 # Functional map by orthogonal Procrustes on descriptor coefficients (paper Eq. 4-5) + refinement.
 name: fm_procrustes
 params:
-  k: ${shape.k}
+  k: ${kneefm_min:35,${shape.k}}   # the map's basis size: 35, or shape.k when that is smaller
   refine: icp       # icp | zoomout | none
   zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

@@ -4,7 +4,7 @@ defaults:
   - /model@_global_.model: fmnet
 name: fmnet
 params:
-  k: ${shape.k}
+  k: ${kneefm_min:35,${shape.k}}   # the map's basis size: 35, or shape.k when that is smaller
   refine: icp
   zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")

@@ -20,7 +20,7 @@ unsupervised:           # kneefm.models.unsupervised_losses.UnsupervisedFMapLoss
 # partial overlap: pairs whose smaller surface has < this fraction of the other's area train
 # with the partial functional-map terms (Rodola et al. 2017); null = off
 partial_area_ratio: null
-k_eig: ${shape.k}       # eigenpairs of the DiffusionNet operators (the shape's own: no second eigensolve)
+k_eig: ${kneefm_min:35,${shape.k}}   # eigenpairs of the DiffusionNet operators (the shape's own first k_eig: no second eigensolve)
 # vertices per shape in the loss's soft point maps (cost ~ their product; null = every vertex)
 coupling_samples: 1000
 lr: 1.0e-3
@@ -35,7 +35,7 @@ n_anchors: 1000         # soft error: target anchors (geodesics precomputed)
 pointmap: features      # features (nearest neighbour of learned features) | fmap (the network's functional map)
 # weight of the learned features in the point-map embedding of the refinement and the precise map
 # (0: spectral embedding and the extrinsic channels only; 1: about the spectral embedding's spread)
-feature_weight: 0.0
+feature_weight: 1.0
 tta_steps: 0            # test-time adaptation: steps of the unsupervised loss per template-subject pair
 tta_lr: 1.0e-3
 ckpt_path: null

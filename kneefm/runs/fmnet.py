@@ -116,7 +116,7 @@ def build_pair_data(cfg: DictConfig, shape_data, structure: str) -> tuple[PairDa
         maps = true_maps(shapes, ids, train_pairs + val_pairs, gt)
     else:
         raise KneeFMError(f"model.supervision must be 'icp' or 'gt', got {supervision!r}")
-    k = int(cfg.shape.k)
+    k = int(cfg.method.params.k)   # the map's basis, as the matcher maps with it
     train = PairDataset(prepared, {p: maps[p] for p in train_pairs}, n_samples=int(mcfg.n_samples), k=k,
                         seed=int(cfg.seed), pairs=train_pairs, vertex_subset=train_on_subset(cfg))
     val = None
@@ -138,7 +138,7 @@ def build_module(cfg: DictConfig, in_dim: int) -> FMNetModule:
     scheduler = hydra.utils.instantiate(mcfg.scheduler) if mcfg.get("scheduler") else None
     # the network's configuration goes into every checkpoint: it reloads from the file alone
     return FMNetModule(net_kwargs=net_kwargs, optimizer=optimizer, scheduler=scheduler, eval_solver="procrustes",
-                       k=int(cfg.shape.k))
+                       k=int(cfg.method.params.k))
 
 
 def train_fmnet_matcher(cfg: DictConfig, shape_data, logger, output_dir: Path) -> "StructureMatchers | None":

@@ -47,6 +47,7 @@ RUN_OUTPUTS = ("run.yaml", "metrics.json", "registered.npz", "ssm.json")
 #: name of the OmegaConf resolver behind unique run directories
 RUN_ID_RESOLVER = "kneefm_run_id"
 TERMINAL_RESOLVER = "kneefm_on_terminal"
+MIN_RESOLVER = "kneefm_min"
 
 
 # ---------------------------------------------------------------------------------- run directories
@@ -66,14 +67,23 @@ def on_a_terminal() -> bool:
     return bool(getattr(stream, "isatty", None) and stream.isatty())
 
 
+def smaller_integer(*values) -> int:
+    """``${kneefm_min:a,b,...}``: the smallest of integer config values."""
+    return min(int(v) for v in values)
+
+
 def register_resolvers() -> None:
     """Register ``${kneefm_run_id:}`` (:func:`run_id`), cached so that every use in one config (and
     in the sweep configs Hydra derives from it) gives the same value, and ``${kneefm_on_terminal:}``
-    (:func:`on_a_terminal`); idempotent."""
+    (:func:`on_a_terminal`) and ``${kneefm_min:a,b}`` (the smaller integer: a method's basis size
+    is ``${kneefm_min:35,${shape.k}}``, 35 or every stored eigenpair when there are fewer);
+    idempotent."""
     if not OmegaConf.has_resolver(RUN_ID_RESOLVER):
         OmegaConf.register_new_resolver(RUN_ID_RESOLVER, run_id, use_cache=True)
     if not OmegaConf.has_resolver(TERMINAL_RESOLVER):
         OmegaConf.register_new_resolver(TERMINAL_RESOLVER, on_a_terminal, use_cache=True)
+    if not OmegaConf.has_resolver(MIN_RESOLVER):
+        OmegaConf.register_new_resolver(MIN_RESOLVER, smaller_integer)
 
 
 def check_fresh_output_dir(output_dir: str | Path) -> Path:

@@ -330,9 +330,9 @@ BAD_SETTINGS = [
     (["descriptor.params.radius_rel=0"], "descriptor.params.radius_rel=0 is out of range"),
     (["n_jobs=0"], "n_jobs=0 is out of range: expected a worker count >= 1, or -1"),
     (["n_jobs=two"], "n_jobs=two is not an integer"),
-    (["method=fm_procrustes", "method.params.k=50"], "method.params.k=50 exceeds shape.k=35"),
-    (["method=fm_optimization", "+method.params.zoomout_k_max=80"], "method.params.zoomout_k_max=80 exceeds shape.k=35"),
-    (["method=deep_fmap", "model.k_eig=128"], "model.k_eig=128 exceeds shape.k=35"),
+    (["method=fm_procrustes", "method.params.k=60"], "method.params.k=60 exceeds shape.k=50"),
+    (["method=fm_optimization", "+method.params.zoomout_k_max=80"], "method.params.zoomout_k_max=80 exceeds shape.k=50"),
+    (["method=deep_fmap", "model.k_eig=128"], "model.k_eig=128 exceeds shape.k=50"),
 ]
 
 
