@@ -14,6 +14,7 @@ from kneefm.correspondence.pseudo_gt import training_pairs
 def _cfg(tmp_path, n_train, cap):
     return OmegaConf.create({
         "seed": 3, "n_jobs": 1, "paths": {"cache_dir": str(tmp_path)}, "shape": {"k": 20},
+        "method": {"params": {"k": 20}},       # FMNet trains in the basis the matcher maps with
         "model": {"n_train_subjects": n_train, "n_val_pairs": 0, "n_anchors": 50, "n_samples": 40,
                   "batch_size": 1, "supervision": "icp", "train_vertices": "all", "max_train_pairs": cap,
                   "extractor": {"name": "resmlp", "kwargs": {}}}})
