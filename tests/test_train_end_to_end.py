@@ -198,6 +198,7 @@ def test_deep_fmap_trains_and_maps_through_train_py(tmp_path, loss, tta):
     proc = _train(tmp_path, "method=deep_fmap", "structure=TCL", *TINY, "data.n_subjects=5",
                   "model.n_train_subjects=3", "model.n_val_pairs=1", "model.net.width=16", "model.net.out_dim=16",
                   "model.n_samples=100", "model.n_anchors=100", f"model.loss={loss}", f"model.tta_steps={tta}",
+                  "model.feature_dims=8",      # fewer than out_dim: the checkpoint must carry it to reproduce
                   "trainer.max_steps=6", "trainer.val_check_interval=3", "callbacks.ssm=null")
     assert proc.returncode == 0, proc.stderr[-3000:]
     run = _run_dir(tmp_path, "deep_fmap_TCL")

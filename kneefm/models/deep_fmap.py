@@ -292,12 +292,35 @@ def unit_rows(F: torch.Tensor) -> np.ndarray:
     return (F / F.norm(dim=1, keepdim=True).clamp_min(1e-12)).double().cpu().numpy()
 
 
-def feature_channels(F: torch.Tensor, shape: Shape, k: int, weight: float) -> np.ndarray:
-    """Learned features as point-map channels, ``(n, c)``: unit rows scaled by
-    ``weight · sqrt(k / area)`` of their own shape, the convention of
+def pair_feature_channels(F_T: torch.Tensor, F_S: torch.Tensor, template: Shape, subject: Shape, k: int,
+                          weight: float, dims: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Learned features of both shapes of a pair as point-map channels.
+
+    Each shape's unit rows (:func:`unit_rows`; squared distances ``2 − 2 cos``) scaled by
+    ``weight · sqrt(k / area)`` of its own shape, the convention of
     :func:`~kneefm.correspondence.orientation.extrinsic_channels` (weight 1: about the RMS spread
-    of the spectral embedding ``Phi[:, :k]``; a unit row's squared distances are ``2 - 2 cos``)."""
-    return float(weight) * np.sqrt(k / shape.area) * unit_rows(F)
+    of the spectral embedding ``Phi[:, :k]``). With ``dims``, these rows are then put on their
+    ``dims`` joint principal axes: with ``X = [x_T; x_S]`` the stacked channels, ``mu`` its mean
+    and ``X − mu = W S Vᵀ`` its thin SVD, ``x -> (x − mu) V[:, :dims]``. Subtracting one vector and
+    rotating leave every distance between rows (of one shape or across the two) unchanged, so
+    ``dims`` >= the rank of ``X − mu`` (or None) gives the distances of the full channels; fewer
+    drop only the squared distance along the discarded axes, the smallest-variance directions of
+    both shapes' features. The point-map searches and the precise map cost in proportion to the
+    embedding's width (spectral ``k`` + 6 extrinsic + these channels).
+
+    Shapes:
+        F_T: (n_T, c), F_S: (n_S, c) -> (n_T, c'), (n_S, c') with ``c' = min(dims, c)``.
+    """
+    x_T = float(weight) * np.sqrt(k / template.area) * unit_rows(F_T)
+    x_S = float(weight) * np.sqrt(k / subject.area) * unit_rows(F_S)
+    if dims is None or int(dims) >= x_T.shape[1]:
+        return x_T, x_S
+    if int(dims) < 1:
+        raise KneeFMError(f"deep_fmap feature_dims must be >= 1 or null, got {dims}")
+    stacked = np.concatenate([x_T, x_S])
+    mu = stacked.mean(axis=0)
+    axes = np.linalg.svd(stacked - mu, full_matrices=False)[2][:int(dims)].T          # (c, dims)
+    return (x_T - mu) @ axes, (x_S - mu) @ axes
 
 
 def feature_pointmap(F_template: torch.Tensor, F_subject: torch.Tensor) -> np.ndarray:
@@ -317,7 +340,7 @@ class DeepFMapMatcher(FunctionalMapMatcher):
     functional map in the shapes' first ``k`` eigenpairs and goes through the configured
     refinement with the extrinsic point-map channels (``refine``, ``orientation_prior``, ...:
     the parameters of :class:`~kneefm.correspondence.matchers.FunctionalMapMatcher`).
-    ``feature_weight`` > 0 appends the learned features (:func:`feature_channels`) to the
+    ``feature_weight`` > 0 appends the learned features (:func:`pair_feature_channels`) to the
     point-map embedding of the refinement and of the precise map, so that the final point map is
     not limited to what the first ``k`` eigenfunctions can tell apart.
 
@@ -326,6 +349,8 @@ class DeepFMapMatcher(FunctionalMapMatcher):
         k_eig: eigenpairs of the DiffusionNet operators; shot_fn: ``Shape -> (n, 352)`` when
         ``"shot"`` is an input; tta_steps, tta_lr: test-time adaptation (0 = none);
         feature_weight: the learned features' weight in the point-map embedding (0 = not used);
+        feature_dims: the features' joint principal axes kept there (None: all;
+        :func:`pair_feature_channels`);
         loss, partial_area_ratio, coupling_samples: the unsupervised loss used for adaptation, its
         partial mode and vertex samples (:func:`unsupervised_pair_loss`).
     """
@@ -336,7 +361,8 @@ class DeepFMapMatcher(FunctionalMapMatcher):
     def __init__(self, net: DeepFMapNet, inputs, frame: TemplateFrame, k_eig: int = 35, shot_fn=None,
                  pointmap: str = "features", tta_steps: int = 0, tta_lr: float = 1e-3,
                  loss: UnsupervisedFMapLoss | None = None, partial_area_ratio: float | None = None,
-                 coupling_samples: int | None = 1000, feature_weight: float = 0.0, **fm_params):
+                 coupling_samples: int | None = 1000, feature_weight: float = 0.0,
+                 feature_dims: int | None = None, **fm_params):
         fm_params.setdefault("orientation_prior", DEFAULT_PRIOR)
         super().__init__(**fm_params)
         if pointmap not in POINTMAPS:
@@ -349,6 +375,9 @@ class DeepFMapMatcher(FunctionalMapMatcher):
         if not np.isfinite(feature_weight) or feature_weight < 0:
             raise KneeFMError(f"deep_fmap feature_weight must be >= 0, got {feature_weight}")
         self.feature_weight = float(feature_weight)
+        if feature_dims is not None and int(feature_dims) < 1:
+            raise KneeFMError(f"deep_fmap feature_dims must be >= 1 or null, got {feature_dims}")
+        self.feature_dims = None if feature_dims is None else int(feature_dims)
         self._template: tuple[int, DeepShape, torch.Tensor] | None = None
 
     def solve_fmap(self, A, B, template, subject):
@@ -405,8 +434,8 @@ class DeepFMapMatcher(FunctionalMapMatcher):
         t2 = time.perf_counter()
         emb_T, emb_S = self.embedding_channels(template, subject, transform)
         if self.feature_weight > 0:
-            f_T = feature_channels(F_T, template, self.k, self.feature_weight)
-            f_S = feature_channels(F_S, subject, self.k, self.feature_weight)
+            f_T, f_S = pair_feature_channels(F_T, F_S, template, subject, self.k, self.feature_weight,
+                                             self.feature_dims)
             emb_T = f_T if emb_T is None else np.concatenate([emb_T, f_T], axis=1)
             emb_S = f_S if emb_S is None else np.concatenate([emb_S, f_S], axis=1)
         C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S)

@@ -365,6 +365,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "model.augment_rotation_deg": ANGLE_DEG,
     "model.pointmap": OneOf(_registry("kneefm.models.deep_fmap", "POINTMAPS")),
     "model.feature_weight": NON_NEGATIVE,
+    "model.feature_dims": COUNT_OR_NULL,
     "model.tta_steps": NON_NEGATIVE_COUNT,
     "model.tta_lr": POSITIVE,
     # both learned methods

@@ -202,13 +202,15 @@ def _soft_error_data(cfg: DictConfig, shapes: list, frame: TemplateFrame) -> dic
 
 def matcher_config(net: DeepFMapNet, inputs, frame: TemplateFrame, k_eig: int, pointmap: str, tta_steps: int,
                    tta_lr: float, loss_kwargs: dict, partial_area_ratio: float | None,
-                   coupling_samples: int | None, fm_params: dict, feature_weight: float = 0.0) -> dict:
+                   coupling_samples: int | None, fm_params: dict, feature_weight: float = 0.0,
+                   feature_dims: int | None = None) -> dict:
     """Plain-value description of a :class:`DeepFMapMatcher` (what a checkpoint stores)."""
     return {"net": dict(net.config), "inputs": list(inputs),
             "frame": {"centre": [float(c) for c in frame.centre], "scale": float(frame.scale)},
             "k_eig": int(k_eig), "pointmap": str(pointmap), "tta_steps": int(tta_steps), "tta_lr": float(tta_lr),
             "loss": dict(loss_kwargs), "partial_area_ratio": partial_area_ratio,
             "coupling_samples": coupling_samples, "feature_weight": float(feature_weight),
+            "feature_dims": None if feature_dims is None else int(feature_dims),
             "fm_params": dict(fm_params)}
 
 
@@ -228,6 +230,7 @@ def matcher_from_config(net: DeepFMapNet, config: dict, shot_fn=None) -> DeepFMa
                            partial_area_ratio=config["partial_area_ratio"],
                            coupling_samples=config["coupling_samples"],
                            feature_weight=config.get("feature_weight", 0.0),  # absent before it existed
+                           feature_dims=config.get("feature_dims"),           # absent before it existed
                            **config["fm_params"])
 
 
@@ -291,9 +294,11 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
         partial = None if partial is None else float(partial)
         samples = mcfg.get("coupling_samples")
         samples = None if samples is None else int(samples)
+        feature_dims = mcfg.get("feature_dims")
+        feature_dims = None if feature_dims is None else int(feature_dims)
         config = matcher_config(net, inputs, frame, k_eig, str(mcfg.pointmap), int(mcfg.tta_steps),
                                 float(mcfg.tta_lr), loss_kwargs, partial, samples, params,
-                                float(mcfg.get("feature_weight", 0.0)))
+                                float(mcfg.get("feature_weight", 0.0)), feature_dims)
         module = DeepFMapModule(net, train_shapes, val_shapes, inputs, loss, str(mcfg.loss), float(mcfg.lr),
                                 float(mcfg.augment_rotation_deg), int(cfg.seed), val_truth, soft, partial, samples,
                                 matcher_config=config)

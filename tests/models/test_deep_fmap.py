@@ -110,7 +110,7 @@ def test_a_large_feature_weight_makes_the_point_map_the_features_nearest_neighbo
     """``feature_weight``: the learned features join the point-map embedding. Weighted far above the
     spectral and extrinsic channels they decide every match, so the final map is the features'
     nearest-neighbour map; at weight 0 the refined map is a different one on a deformed copy."""
-    from kneefm.models.deep_fmap import feature_channels, feature_pointmap
+    from kneefm.models.deep_fmap import feature_pointmap, pair_feature_channels
 
     T, v, f = surface
     x = v / np.ptp(v, axis=0).max()
@@ -130,10 +130,57 @@ def test_a_large_feature_weight_makes_the_point_map_the_features_nearest_neighbo
     assert np.mean(maps[1e4] == by_features) > 0.99
     assert np.mean(maps[0.0] == by_features) < 0.9
     # the channels' scale: unit rows times weight * sqrt(k / area)
-    ch = feature_channels(F_T, T, 12, 2.0)
-    np.testing.assert_allclose(np.linalg.norm(ch, axis=1), 2.0 * np.sqrt(12 / T.area), rtol=1e-6)
+    ch_T, ch_S = pair_feature_channels(F_T, F_S, T, S, 12, 2.0)
+    np.testing.assert_allclose(np.linalg.norm(ch_T, axis=1), 2.0 * np.sqrt(12 / T.area), rtol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(ch_S, axis=1), 2.0 * np.sqrt(12 / S.area), rtol=1e-6)
     with pytest.raises(KneeFMError, match="feature_weight"):
         DeepFMapMatcher(net, INPUTS, TemplateFrame.of(T), k_eig=20, k=12, feature_weight=-1.0)
+
+
+def test_feature_dims_keep_the_distances_of_the_joint_principal_axes(surface):
+    """``pair_feature_channels(dims=...)``: unit features spanning 4 of 16 dimensions keep every
+    template-subject distance on 4 axes (brute-force distances; the two shapes scaled
+    differently), lose exactly the discarded part on 2, and ``dims`` >= the channel count is the
+    uncompressed map."""
+    from scipy.spatial.distance import cdist
+
+    from kneefm.models.deep_fmap import pair_feature_channels
+
+    T, v, f = surface
+    S = make(v * 1.1, f, k=12)
+    rng = np.random.default_rng(3)
+    basis = np.linalg.qr(rng.standard_normal((16, 3)))[0].T                    # (3, 16) orthonormal rows
+    offset = rng.standard_normal(16)
+
+    def unit_features(n):       # unit rows of a 3-dim affine subspace: in a 4-dim linear one
+        X = offset + rng.standard_normal((n, 3)) @ basis
+        return X / np.linalg.norm(X, axis=1, keepdims=True)
+
+    F_T, F_S = torch.tensor(unit_features(T.n_verts)), torch.tensor(unit_features(S.n_verts))
+    full_T, full_S = pair_feature_channels(F_T, F_S, T, S, 12, 1.0)
+    np.testing.assert_allclose(full_T, np.sqrt(12 / T.area) * F_T.numpy(), rtol=1e-12)
+    np.testing.assert_allclose(full_S, np.sqrt(12 / S.area) * F_S.numpy(), rtol=1e-12)
+    kept_T, kept_S = pair_feature_channels(F_T, F_S, T, S, 12, 1.0, dims=4)
+    assert kept_T.shape == (T.n_verts, 4) and kept_S.shape == (S.n_verts, 4)
+    # the scaled rows of both shapes lie in a 4-dim linear space: their centred stack has rank <= 4
+    np.testing.assert_allclose(cdist(kept_T, kept_S), cdist(full_T, full_S), atol=1e-9 * np.abs(full_T).max())
+    np.testing.assert_allclose(cdist(kept_T, kept_T), cdist(full_T, full_T), atol=1e-9 * np.abs(full_T).max())
+    same_T, same_S = pair_feature_channels(F_T, F_S, T, S, 12, 1.0, dims=64)
+    np.testing.assert_array_equal(same_T, full_T)
+    np.testing.assert_array_equal(same_S, full_S)
+    # two axes: each squared distance to the stack's centroid drops by exactly the discarded part
+    two_T, _ = pair_feature_channels(F_T, F_S, T, S, 12, 1.0, dims=2)
+    X = np.concatenate([full_T, full_S])
+    centred = full_T - X.mean(axis=0)
+    rest = centred @ np.linalg.svd(X - X.mean(axis=0), full_matrices=False)[2][2:].T
+    np.testing.assert_allclose(np.sum(two_T ** 2, axis=1), np.sum(centred ** 2, axis=1) - np.sum(rest ** 2, axis=1),
+                               atol=1e-9 * np.sum(centred ** 2, axis=1).max())
+    assert np.sum(rest ** 2) > 1e-3 * np.sum(centred ** 2)          # two axes do discard something
+    with pytest.raises(KneeFMError, match="feature_dims"):
+        pair_feature_channels(F_T, F_S, T, S, 12, 1.0, dims=0)
+    with pytest.raises(KneeFMError, match="feature_dims"):
+        DeepFMapMatcher(DeepFMapNet(input_width(INPUTS), width=8, out_dim=8, n_blocks=1), INPUTS,
+                        TemplateFrame.of(T), k_eig=12, k=12, feature_weight=1.0, feature_dims=0)
 
 
 def test_test_time_adaptation_lowers_the_pair_loss_and_leaves_the_network_unchanged(surface):
