@@ -215,16 +215,14 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
     check_spectrum(shape_src, k_max, role="source")
     check_spectrum(shape_dst, k_max, role="destination")
     steps = _SampledAlternation(shape_src, shape_dst, k_max, extra_src, extra_dst, sub_src, sub_dst, weights)
-    for k in sizes:
+    def step_at(k, t2s):
         C = steps.fmap(t2s, k, k)
-        t2s = steps.pointmap(C)
-
-    def step_at_k_max(t2s):
-        C = steps.fmap(t2s, k_max, k_max)
         return C, steps.pointmap(C)
 
+    for k in sizes:
+        C, t2s = step_at(k, t2s)
     # the iterations at k_max are a deterministic recursion of t2s, as ICP's: exact early exit
-    C, t2s = iterate_to_cycle(step_at_k_max, C, t2s, int(n_iter))
+    C, t2s = iterate_to_cycle(lambda t2s: step_at(k_max, t2s), C, t2s, int(n_iter))
     if sub_src is not None or sub_dst is not None:
         t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
     return C, t2s

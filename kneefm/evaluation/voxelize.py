@@ -296,8 +296,6 @@ def voxelize_structures_cropped(meshes: Mapping[str, tuple], shape, affine=None,
     return lo, out
 
 
-
-
 def inside_cuts(verts: np.ndarray, faces: np.ndarray, affine: np.ndarray,
                 box: tuple[slice, ...]) -> np.ndarray | None:
     """bool (box shape): the voxels of ``box`` (slices of the grid) whose centres lie on the inner

@@ -200,6 +200,12 @@ def _soft_error_data(cfg: DictConfig, shapes: list, frame: TemplateFrame) -> dic
             "n_samples": int(mcfg.n_samples), "weight": float(mcfg.soft_error_weight)}
 
 
+def _optional(mcfg: DictConfig, key: str, cast):
+    """``cast(mcfg[key])``, or None when the key is null or absent."""
+    value = mcfg.get(key)
+    return None if value is None else cast(value)
+
+
 def matcher_config(net: DeepFMapNet, inputs, frame: TemplateFrame, k_eig: int, pointmap: str, tta_steps: int,
                    tta_lr: float, loss_kwargs: dict, partial_area_ratio: float | None,
                    coupling_samples: int | None, fm_params: dict, feature_weight: float = 0.0,
@@ -290,12 +296,9 @@ def train_deep_fmap_matcher(cfg: DictConfig, shape_data, logger, output_dir: Pat
             val_truth = [gt.map_points(template.verts, template_id, v) for v in val_ids]
         soft = _soft_error_data(cfg, shapes[:len(train_ids)], frame) if mcfg.loss in ("soft_error", "both") else None
         net = DeepFMapNet(input_width(inputs), **OmegaConf.to_container(mcfg.net, resolve=True))
-        partial = mcfg.get("partial_area_ratio")
-        partial = None if partial is None else float(partial)
-        samples = mcfg.get("coupling_samples")
-        samples = None if samples is None else int(samples)
-        feature_dims = mcfg.get("feature_dims")
-        feature_dims = None if feature_dims is None else int(feature_dims)
+        partial = _optional(mcfg, "partial_area_ratio", float)
+        samples = _optional(mcfg, "coupling_samples", int)
+        feature_dims = _optional(mcfg, "feature_dims", int)
         config = matcher_config(net, inputs, frame, k_eig, str(mcfg.pointmap), int(mcfg.tta_steps),
                                 float(mcfg.tta_lr), loss_kwargs, partial, samples, params,
                                 float(mcfg.get("feature_weight", 0.0)), feature_dims)
