@@ -205,6 +205,9 @@ def bench_deep_fmap(ctx: Context, repeat: int) -> None:
     print("deep_fmap (DiffusionNet, unsupervised; targets: forward <= 50 ms at 4K vertices on one core, "
           "inference <= 0.3 s per pair without TTA, <= 2 s with it)")
     inputs = ("xyz", "normals", "wks")
+    # seeded: the (barely trained) network decides how many refinement iterations the point maps
+    # below take, so an unseeded one gave other timings on every run
+    torch.manual_seed(0)
     t, s = ctx.shape(0, "FC"), ctx.shape(1, "FC")
     frame = TemplateFrame.of(t)
     record("deep_fmap", "inputs + DiffusionNet operators of one shape (own eigenpairs)",
