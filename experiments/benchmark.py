@@ -247,7 +247,10 @@ def bench_deep_fmap(ctx: Context, repeat: int) -> None:
                            {"refine": "zoomout", "zoomout_k_max": 50, "zoomout_step": 5, "feature_weight": 1.0}),
                           ("refine=zoomout 35 -> 50, step 5, feature_weight=1, feature_dims=16",
                            {"refine": "zoomout", "zoomout_k_max": 50, "zoomout_step": 5, "feature_weight": 1.0,
-                            "feature_dims": 16})):
+                            "feature_dims": 16}),
+                          ("... + smooth-deformation fit (deform_basis=20; the default)",
+                           {"refine": "zoomout", "zoomout_k_max": 50, "zoomout_step": 5, "feature_weight": 1.0,
+                            "feature_dims": 16, "deform_basis": 20})):
         matcher = DeepFMapMatcher(net.eval(), inputs, TemplateFrame.of(t50), k_eig=35, k=35, **params)
         matcher.match(t50, s50)
         record("deep_fmap", f"matcher per pair, {label}", timed(lambda: matcher.match(t50, s50), repeat),

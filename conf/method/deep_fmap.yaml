@@ -10,3 +10,10 @@ params:
   zoomout_k_max: ${shape.k} # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   zoomout_step: 5   # eigenpairs added per ZoomOut iteration (35 -> 40 -> 45 -> 50, then iterations at 50 until the map repeats)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")
+  # the registration fitted to the subject by a smooth deformation of the template (README "The
+  # registration as a smooth deformation"): its first deform_basis eigenfunctions span the
+  # displacement (null: off); the map's points stay a second target with weight deform_map_weight;
+  # the nearest-point searches weigh normals by deform_normal_weight mm
+  deform_basis: ${kneefm_min:20,${shape.k}}
+  deform_normal_weight: 1.0
+  deform_map_weight: 0.3

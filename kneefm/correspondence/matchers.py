@@ -36,13 +36,14 @@ from typing import Callable
 
 import numpy as np
 
+from kneefm.correspondence.deformation_fit import check_deformation_params, fit_smooth_deformation
 from kneefm.correspondence.fmap_solvers import descriptor_coefficients, procrustes_fmap, stiefel_fmap
 from kneefm.correspondence.icp import icp_pointmap
 from kneefm.correspondence.knee_frame import FRAMES
 from kneefm.correspondence.orientation import (aligned_geometry, extrinsic_channels, extrinsic_distortion,
                                                rigid_prealign)
 from kneefm.correspondence.pointmap import spectral_embeddings
-from kneefm.correspondence.refine import REFINEMENTS, refine
+from kneefm.correspondence.refine import REFINEMENTS, refine, sample_cell_areas, sample_vertices
 from kneefm.correspondence.surface_points import (SurfacePoints, closest_points_on_surface, precise_pointmap,
                                                   relax_collapsed_faces)
 from kneefm.correspondence.validation import check_descriptors, check_spectrum
@@ -199,6 +200,13 @@ class FunctionalMapMatcher(Matcher):
         (relative to the spectral embedding).
         surface_points: place each template vertex on the subject's triangles by the precise map
         (:func:`~kneefm.correspondence.surface_points.precise_pointmap`, :meth:`on_surface`).
+        deform_basis: fit the registration to the subject by a smooth deformation of the template
+        in its first ``deform_basis`` eigenfunctions, started from the map (None: off;
+        :mod:`~kneefm.correspondence.deformation_fit`, :meth:`place_on_subject`; its points are
+        on the subject's triangles whatever ``surface_points`` says);
+        deform_normal_weight (mm), deform_iters, deform_tol (mm), deform_map_weight,
+        deform_samples: its normal term, iteration cap, stopping move, the weight of the map's
+        points as a second target, and the template vertices its iterations use.
     """
 
     needs_descriptors = True
@@ -209,7 +217,9 @@ class FunctionalMapMatcher(Matcher):
                  icp_candidates: str = "all", coord_weight: float = 1.0, normal_weight: float = 0.5,
                  embed_coord_weight: float = 0.5, embed_normal_weight: float = 0.3,
                  refine_samples: int | None = 1000, standardise: bool = True, surface_points: bool = True,
-                 align_frame: str = "knee"):
+                 align_frame: str = "knee", deform_basis: int | None = None, deform_normal_weight: float = 1.0,
+                 deform_iters: int = 30, deform_tol: float = 0.01, deform_map_weight: float = 0.3,
+                 deform_samples: int | None = 1000):
         if refine not in REFINEMENTS:
             raise KneeFMError(f"unknown refinement {refine!r}; choose one of {REFINEMENTS}")
         prior = {True: "channels", False: "none"}.get(orientation_prior, orientation_prior)
@@ -225,6 +235,12 @@ class FunctionalMapMatcher(Matcher):
         if align_frame not in FRAMES:
             raise KneeFMError(f"align_frame must be one of {FRAMES}, got {align_frame!r}")
         self.align_frame = align_frame
+        if deform_basis is not None:
+            check_deformation_params(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight)
+        self.deform_basis = None if deform_basis is None else int(deform_basis)
+        self.deform = {"normal_weight_mm": float(deform_normal_weight), "max_iter": int(deform_iters),
+                       "tol_mm": float(deform_tol), "map_weight": float(deform_map_weight)}
+        self.deform_samples = deform_samples
 
     @abstractmethod
     def solve_fmap(self, A: np.ndarray, B: np.ndarray, template: Shape, subject: Shape) -> np.ndarray:
@@ -277,6 +293,30 @@ class FunctionalMapMatcher(Matcher):
         return relax_collapsed_faces(precise_pointmap(src, dst, subject.faces, t2s), template, subject.verts,
                                      subject.faces)
 
+    def place_on_subject(self, C: np.ndarray, template: Shape, subject: Shape, emb_T, emb_S, t2s: np.ndarray,
+                         transform: np.ndarray, timings: dict) -> tuple[SurfacePoints | None, np.ndarray, int | None]:
+        """Where every template vertex lands on the subject: ``(surface, t2s, deform_iterations)``.
+
+        Without ``deform_basis``: the precise map of :meth:`on_surface` (``t2s`` unchanged,
+        iterations None). With it: the smooth-deformation fit
+        (:func:`~kneefm.correspondence.deformation_fit.fit_smooth_deformation`) started from the
+        matched vertices ``subject.verts[t2s]``, and ``t2s`` becomes each point's nearest corner. The
+        fit starts from the vertices, not the precise map: on both phantoms the two starts ended
+        within 0.003 mm of each other, and the precise map costs ~0.05 s per pair. Adds the
+        ``"surface"`` or ``"deform"`` time to ``timings``."""
+        t0 = time.perf_counter()
+        if self.deform_basis is None:
+            surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)
+            timings["surface"] = time.perf_counter() - t0
+            return surface, t2s, None
+        samples = sample_vertices(template, self.deform_samples)
+        fit = fit_smooth_deformation(template, subject, subject.verts[t2s], transform, self.deform_basis,
+                                     samples=samples, sample_weights=sample_cell_areas(template, samples),
+                                     **self.deform)
+        fitted = relax_collapsed_faces(fit.surface, template, subject.verts, subject.faces)
+        timings["deform"] = time.perf_counter() - t0
+        return fitted, fitted.nearest_corner(subject.faces), fit.iterations
+
     def match_prealigned(self, template: Shape, subject: Shape, F_T: np.ndarray, F_S: np.ndarray,
                          transform: np.ndarray, timings: dict[str, float] | None = None) -> MatchResult:
         """The functional-map pipeline with the prior's rigid ``transform`` (template -> subject)
@@ -323,12 +363,11 @@ class FunctionalMapMatcher(Matcher):
                 best = (dist, label, C, t2s, C0)
         timings["fmap"], timings["refine"] = t_fit, t_ref
         dist, label, C, t2s, C0 = best
-        t0 = time.perf_counter()
-        surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)
-        timings["surface"] = time.perf_counter() - t0
+        surface, t2s, deform_iters = self.place_on_subject(C, template, subject, emb_T, emb_S, t2s, transform,
+                                                           timings)
         return MatchResult(t2s=t2s, C=C, timings=timings, surface=surface,
                            extras={"C_initial": C0, "transform": transform, "candidate": label,
-                                   "extrinsic_distortion": dist})
+                                   "extrinsic_distortion": dist, "deform_iterations": deform_iters})
 
 
 #: ``orientation_prior="select"`` keeps the map fitted with the extrinsic channels unless the

@@ -440,7 +440,8 @@ class DeepFMapMatcher(FunctionalMapMatcher):
             emb_S = f_S if emb_S is None else np.concatenate([emb_S, f_S], axis=1)
         C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S)
         t3 = time.perf_counter()
-        surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)
-        timings = {"prealign": t1 - t0, "features": t2 - t1, "refine": t3 - t2, "surface": time.perf_counter() - t3}
+        timings = {"prealign": t1 - t0, "features": t2 - t1, "refine": t3 - t2}
+        surface, t2s, deform_iters = self.place_on_subject(C, template, subject, emb_T, emb_S, t2s, transform,
+                                                           timings)
         return MatchResult(t2s=t2s, C=C, timings=timings, surface=surface,
-                           extras={"C_initial": C0, "transform": transform})
+                           extras={"C_initial": C0, "transform": transform, "deform_iterations": deform_iters})
