@@ -120,6 +120,13 @@ def _deep_fmap(template: Shape):
     return DeepFMapMatcher(net, inputs, TemplateFrame.of(template), k_eig=K, k=K)
 
 
+def _deep_fmap_fitted(template: Shape):
+    """deep_fmap with its registration fitted by a smooth deformation (its run default)."""
+    matcher = _deep_fmap(template)
+    matcher.deform_basis = 15
+    return matcher
+
+
 #: how to build each registered method for the test (untrained networks for the learned ones)
 BUILDERS = {
     "icp": lambda template: get_matcher("icp"),
@@ -128,6 +135,8 @@ BUILDERS = {
     "fmnet": _fmnet,
     "deep_fmap": _deep_fmap,
 }
+#: every method, and the optional stages that change where the points land
+VARIANTS = {**BUILDERS, "deep_fmap, deformation fit": _deep_fmap_fitted}
 
 
 def registered_points(matcher, template: Shape, subject: Shape) -> np.ndarray:
@@ -150,7 +159,7 @@ def _drift(matcher, template, subject, M, perm) -> np.ndarray:
     return np.linalg.norm(after @ Minv[:3, :3].T + Minv[:3, 3] - before, axis=1)
 
 
-@pytest.mark.parametrize("method", list(BUILDERS))
+@pytest.mark.parametrize("method", list(VARIANTS))
 @pytest.mark.parametrize("seed", [0, 1])
 def test_registered_points_move_with_a_translated_relabelled_subject(pair, method, seed):
     template, subject = pair
@@ -158,7 +167,7 @@ def test_registered_points_move_with_a_translated_relabelled_subject(pair, metho
     M = np.eye(4)
     M[:3, 3] = rng.uniform(-80.0, 80.0, 3)                  # scanner offsets are tens of mm
     perm = rng.permutation(subject.n_verts)
-    drift = _drift(BUILDERS[method](template), template, subject, M, perm)
+    drift = _drift(VARIANTS[method](template), template, subject, M, perm)
     assert drift.max() <= TOLERANCE_MM, f"{method}: mean {drift.mean():.3f} mm, max {drift.max():.3f} mm"
 
 
@@ -170,7 +179,7 @@ def _rigid_motion(seed: int, low_deg: float, high_deg: float) -> np.ndarray:
     return M
 
 
-@pytest.mark.parametrize("method", list(BUILDERS))
+@pytest.mark.parametrize("method", list(VARIANTS))
 @pytest.mark.parametrize("seed", [0, 1])
 def test_registered_points_move_with_a_rotated_subject(pair, method, seed):
     """Random rotations (10-180° about a random axis), translations and relabelling: the registered
@@ -178,7 +187,7 @@ def test_registered_points_move_with_a_rotated_subject(pair, method, seed):
     template, subject = pair
     M = _rigid_motion(seed, 10.0, 180.0)
     perm = np.random.default_rng(seed + 7).permutation(subject.n_verts)
-    drift = _drift(BUILDERS[method](template), template, subject, M, perm)
+    drift = _drift(VARIANTS[method](template), template, subject, M, perm)
     assert drift.max() <= TOLERANCE_MM, f"{method}: mean {drift.mean():.3f} mm, max {drift.max():.3f} mm"
 
 
