@@ -5,3 +5,4 @@ params:
   refine: icp       # icp | zoomout | none
   zoomout_k_max: null # with refine=zoomout: grow the map to this many eigenpairs (null: all of the shapes'; at most shape.k)
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")
+  deform_basis: null # e.g. 20: fit the registration by a smooth deformation of the template, as deep_fmap does (README "The registration as a smooth deformation"); off: the paper's method
