@@ -26,7 +26,9 @@ features computed, optionally adapted for a few steps of the unsupervised loss o
 template-subject pair (test-time adaptation, on a copy of the network), and the map is the
 functional-map pipeline of :class:`~kneefm.correspondence.matchers.FunctionalMapMatcher` on the
 learned features (regularised solve, then ICP / ZoomOut refinement in the spectral embedding
-with the extrinsic channels), as FMNet's matcher does with its features.
+with the extrinsic channels), as FMNet's matcher does with its features; by default (run config)
+the registration is then fitted to the subject by a smooth deformation of the template
+(:mod:`kneefm.correspondence.deformation_fit`, ``method.params.deform_basis``).
 """
 
 from __future__ import annotations
