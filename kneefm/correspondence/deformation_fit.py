@@ -115,12 +115,14 @@ def fit_smooth_deformation(template: Shape, subject: Shape, start: np.ndarray, t
     # weighted least squares on the rows: (B_sᵀ W B_s) D = B_sᵀ W (q − x)
     gram = B_s.T @ (weights[:, None] * B_s)
     w_n = float(normal_weight_mm)
-    dst = np.c_[subject.verts, w_n * subject.normals]                         # (n_S, 6)
+    # the joint search space; without a normal term the positions alone (same distances, no
+    # normals of the deformed template to compute in every iteration)
+    dst = np.c_[subject.verts, w_n * subject.normals] if w_n > 0 else subject.verts   # (n_S, 6 or 3)
     tree = cKDTree(dst)
 
     def deformed(D):
         y = x + basis @ D
-        return y, np.c_[y, w_n * vertex_normals(y, template.faces)]
+        return y, (np.c_[y, w_n * vertex_normals(y, template.faces)] if w_n > 0 else y)
 
     mu = float(map_weight)
     anchor = start[rows]
