@@ -12,8 +12,10 @@ params:
   align_frame: knee # knee | scanner: the rotation every rigid alignment starts from (README "Correspondences and the scan's pose")
   # the registration fitted to the subject by a smooth deformation of the template (README "The
   # registration as a smooth deformation"): its first deform_basis eigenfunctions span the
-  # displacement (null: off); the map's points stay a second target with weight deform_map_weight;
-  # the nearest-point searches weigh normals by deform_normal_weight mm
+  # displacement (null: off); the subject pulls point-to-plane (deform_data_term: plane | point);
+  # the map's points stay a prior with weight deform_map_weight (> 0 for plane); the
+  # nearest-point searches weigh normals by deform_normal_weight mm
   deform_basis: ${kneefm_min:20,${shape.k}}
+  deform_data_term: plane
   deform_normal_weight: 1.0
-  deform_map_weight: 0.3
+  deform_map_weight: 0.03

@@ -205,8 +205,9 @@ class FunctionalMapMatcher(Matcher):
         :mod:`~kneefm.correspondence.deformation_fit`, :meth:`place_on_subject`; its points are
         on the subject's triangles whatever ``surface_points`` says);
         deform_normal_weight (mm), deform_iters, deform_tol (mm), deform_map_weight,
-        deform_samples: its normal term, iteration cap, stopping move, the weight of the map's
-        points as a second target, and the template vertices its iterations use.
+        deform_samples, deform_data_term: its normal term, iteration cap, stopping move, the weight
+        of the map's points as a prior, the template vertices its iterations use, and its data
+        term (``"plane"``: point-to-plane, ``"point"``: point-to-point).
     """
 
     needs_descriptors = True
@@ -218,8 +219,8 @@ class FunctionalMapMatcher(Matcher):
                  embed_coord_weight: float = 0.5, embed_normal_weight: float = 0.3,
                  refine_samples: int | None = 1000, standardise: bool = True, surface_points: bool = True,
                  align_frame: str = "knee", deform_basis: int | None = None, deform_normal_weight: float = 1.0,
-                 deform_iters: int = 30, deform_tol: float = 0.01, deform_map_weight: float = 0.3,
-                 deform_samples: int | None = 1000):
+                 deform_iters: int = 30, deform_tol: float = 0.02, deform_map_weight: float = 0.03,
+                 deform_samples: int | None = 1000, deform_data_term: str = "plane"):
         if refine not in REFINEMENTS:
             raise KneeFMError(f"unknown refinement {refine!r}; choose one of {REFINEMENTS}")
         prior = {True: "channels", False: "none"}.get(orientation_prior, orientation_prior)
@@ -236,10 +237,12 @@ class FunctionalMapMatcher(Matcher):
             raise KneeFMError(f"align_frame must be one of {FRAMES}, got {align_frame!r}")
         self.align_frame = align_frame
         if deform_basis is not None:
-            check_deformation_params(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight)
+            check_deformation_params(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
+                                     deform_data_term)
         self.deform_basis = None if deform_basis is None else int(deform_basis)
         self.deform = {"normal_weight_mm": float(deform_normal_weight), "max_iter": int(deform_iters),
-                       "tol_mm": float(deform_tol), "map_weight": float(deform_map_weight)}
+                       "tol_mm": float(deform_tol), "map_weight": float(deform_map_weight),
+                       "data_term": str(deform_data_term)}
         self.deform_samples = deform_samples
 
     @abstractmethod

@@ -316,6 +316,7 @@ RUN_OPTIONS: dict[str, Any] = {
     "method.params.deform_basis": COUNT_OR_NULL,
     "method.params.deform_iters": NON_NEGATIVE_COUNT,
     "method.params.deform_samples": COUNT_OR_NULL,
+    "method.params.deform_data_term": OneOf(_registry("kneefm.correspondence.deformation_fit", "DATA_TERMS")),
     **{f"method.params.{w}": NON_NEGATIVE for w in ("deform_normal_weight", "deform_tol", "deform_map_weight")},
     "method.params.orientation_prior": OneOf(("channels", "select", "none", True, False)),
     "method.params.prealign": OneOf(("icp", "centroid", "none")),

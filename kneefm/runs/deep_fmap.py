@@ -220,6 +220,15 @@ def matcher_config(net: DeepFMapNet, inputs, frame: TemplateFrame, k_eig: int, p
             "fm_params": dict(fm_params)}
 
 
+def _fm_params_of(config: dict) -> dict:
+    """A checkpoint's functional-map parameters; checkpoints from before the deformation fit had
+    a data term choice were fitted point-to-point."""
+    params = dict(config["fm_params"])
+    if params.get("deform_basis") is not None:
+        params.setdefault("deform_data_term", "point")
+    return params
+
+
 def matcher_from_config(net: DeepFMapNet, config: dict, shot_fn=None) -> DeepFMapMatcher:
     """The :class:`DeepFMapMatcher` described by :func:`matcher_config` around a (trained) ``net``.
 
@@ -237,7 +246,7 @@ def matcher_from_config(net: DeepFMapNet, config: dict, shot_fn=None) -> DeepFMa
                            coupling_samples=config["coupling_samples"],
                            feature_weight=config.get("feature_weight", 0.0),  # absent before it existed
                            feature_dims=config.get("feature_dims"),           # absent before it existed
-                           **config["fm_params"])
+                           **_fm_params_of(config))
 
 
 def load_deep_fmap_matcher(path: str | Path, shot_fn=None) -> DeepFMapMatcher:

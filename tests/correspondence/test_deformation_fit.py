@@ -1,6 +1,7 @@
-"""The smooth-deformation fit of a registration: exact on a deformation in its own basis, it
-repairs a map that slid along the surface, its position-only energy never increases, and bad
-parameters get clear errors."""
+"""The smooth-deformation fit of a registration: exact on a deformation in its own basis (both
+data terms), the point-to-plane normal equations against the closed-form optimum on a plane, it
+repairs a map that slid along the surface, its point-to-point position-only energy never
+increases, and bad parameters get clear errors."""
 
 import numpy as np
 import pytest
@@ -26,16 +27,41 @@ def _band_limited_copy(shape, m, scale_mm, seed):
     return make(shape.verts + U, shape.faces)
 
 
+@pytest.mark.parametrize("data_term", ["plane", "point"])
 @pytest.mark.parametrize("normal_weight", [0.0, 3.0])
-def test_a_deformation_in_the_basis_started_from_the_truth_is_a_fixed_point(bumpy, normal_weight):
+def test_a_deformation_in_the_basis_started_from_the_truth_is_a_fixed_point(bumpy, normal_weight, data_term):
     shape, _, _ = bumpy
     subject = _band_limited_copy(shape, 10, 2.0, seed=0)
     R, t = rotation([0.3, 1.0, 0.2], 20.0), np.array([4.0, -2.0, 7.0])
     moved = make(subject.verts @ R.T + t, subject.faces)
     fit = fit_smooth_deformation(shape, moved, moved.verts, _rigid(R, t), n_basis=10,
-                                 normal_weight_mm=normal_weight, max_iter=20)
+                                 normal_weight_mm=normal_weight, max_iter=20, data_term=data_term)
     np.testing.assert_allclose(fit.surface.positions(moved.verts, moved.faces), moved.verts, atol=1e-6)
     assert fit.iterations == 1 and fit.rms_moves[0] < 1e-9
+
+
+def _flat_grid(n: int = 21, half_mm: float = 20.0):
+    """A flat square grid in the plane z = 0 as a Shape (open surface, (n², 3) vertices)."""
+    u = np.linspace(-half_mm, half_mm, n)
+    X, Y = np.meshgrid(u, u, indexing="ij")
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return make(np.c_[X.ravel(), Y.ravel(), np.zeros(n * n)], np.r_[np.c_[a, b, c], np.c_[a, c, d]], k=12)
+
+
+@pytest.mark.parametrize("map_weight", [0.03, 0.3, 3.0])
+def test_point_to_plane_on_a_plane_has_the_closed_form_optimum(map_weight):
+    # Subject = template = the plane z = 0; the map's points lie 1.5 mm above it and slid along it
+    # by a field in the basis. Point-to-plane pulls only along the normal z, so the optimum is the
+    # map's tangential displacement with height 1.5 mu / (1 + mu) (minimiser of z² + mu (z − 1.5)²).
+    plane = _flat_grid()
+    tangential = plane.evecs[:, 1:4] @ np.array([[3.0, -1.0, 0.0], [1.0, 2.0, 0.0], [-2.0, 1.0, 0.0]])
+    start = plane.verts + tangential + [0.0, 0.0, 1.5]
+    fit = fit_smooth_deformation(plane, plane, start, np.eye(4), n_basis=6, normal_weight_mm=0.0, max_iter=5,
+                                 map_weight=map_weight, data_term="plane")
+    displacement = plane.evecs[:, :6] @ fit.coefficients
+    np.testing.assert_allclose(displacement[:, :2], tangential[:, :2], atol=1e-8)
+    np.testing.assert_allclose(displacement[:, 2], 1.5 * map_weight / (1 + map_weight), atol=1e-8)
 
 
 def test_the_fit_repairs_a_map_that_slid_along_the_surface(decimated_pair):
@@ -56,11 +82,11 @@ def test_the_fit_repairs_a_map_that_slid_along_the_surface(decimated_pair):
         fit = fit_smooth_deformation(template, subject, start, transform, n_basis=20, max_iter=50, **params)
         return np.linalg.norm(fit.surface.positions(subject.verts, subject.faces) - true_points, axis=1)
 
-    free = error(normal_weight_mm=3.0, map_weight=0.0)           # the geometry alone decides
+    free = error(normal_weight_mm=3.0, map_weight=0.0, data_term="point")    # the geometry alone decides
     assert free.mean() < 0.6 * before.mean()
     assert np.percentile(free, 95) < 0.6 * np.percentile(before, 95)
-    held = error()                                               # defaults: the map stays a target
-    assert free.mean() < held.mean() < 0.8 * before.mean()
+    for held in (error(), error(data_term="point", map_weight=0.3)):        # the map stays a prior
+        assert free.mean() < held.mean() < 0.8 * before.mean()
 
 
 @pytest.mark.parametrize("map_weight", [0.0, 0.5])
@@ -71,25 +97,29 @@ def test_position_only_energy_never_increases(decimated_pair, map_weight):
     samples = sample_vertices(template, 800)
     fit = fit_smooth_deformation(template, subject, start, _rigid(rotation([1.0, 2.0, 0.5], 25.0), [10, -5, 3]),
                                  n_basis=15, normal_weight_mm=0.0, max_iter=25, tol_mm=0.0, map_weight=map_weight,
-                                 samples=samples, sample_weights=sample_cell_areas(template, samples))
+                                 samples=samples, sample_weights=sample_cell_areas(template, samples),
+                                 data_term="point")
     assert fit.iterations >= 3
     assert np.all(np.diff(fit.energies) <= 1e-9 * (1 + fit.energies[:-1]))
 
 
-def test_the_map_weight_keeps_the_fit_near_the_start(decimated_pair):
+@pytest.mark.parametrize("data_term", ["plane", "point"])
+def test_the_map_weight_keeps_the_fit_near_the_start(decimated_pair, data_term):
     template, subject, true_points, _, _ = decimated_pair
     T = _rigid(rotation([1.0, 2.0, 0.5], 25.0), [10, -5, 3])
     start = true_points + np.array([0.0, 0.0, 1.5])        # 1.5 mm off the surface along z
-    loose = fit_smooth_deformation(template, subject, start, T, n_basis=10, normal_weight_mm=0.0, max_iter=0)
+    loose = fit_smooth_deformation(template, subject, start, T, n_basis=10, normal_weight_mm=0.0, max_iter=0,
+                                   data_term=data_term)
     held = fit_smooth_deformation(template, subject, start, T, n_basis=10, normal_weight_mm=0.0, max_iter=10,
-                                  map_weight=1e6)
+                                  map_weight=1e6, data_term=data_term)
     for fit in (loose, held):   # no iterations, or an overwhelming map weight: the start's own fit
         assert np.linalg.norm(fit.coefficients[0] / np.sqrt(template.area) - (loose.coefficients[0] / np.sqrt(
             template.area))) < 1e-3
 
 
 @pytest.mark.parametrize("bad", [{"n_basis": 0}, {"normal_weight_mm": -1.0}, {"max_iter": -1},
-                                 {"tol_mm": float("nan")}, {"map_weight": -0.5}, {"n_basis": 10 ** 4}])
+                                 {"tol_mm": float("nan")}, {"map_weight": -0.5}, {"n_basis": 10 ** 4},
+                                 {"data_term": "edge"}, {"data_term": "plane", "map_weight": 0.0}])
 def test_bad_parameters_get_clear_errors(bumpy, bad):
     shape, _, _ = bumpy
     with pytest.raises(KneeFMError):

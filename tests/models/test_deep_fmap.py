@@ -231,3 +231,17 @@ def test_partial_mode_applies_to_pairs_of_unequal_area_whichever_order(surface):
         assert float(a[key]) == pytest.approx(float(b[key]), rel=1e-5)
     torch.testing.assert_close(C_ab, C_ab2)          # maps come back in the caller's order
     torch.testing.assert_close(C_ba, C_ba2)
+
+
+def test_a_checkpoint_from_before_the_data_term_choice_keeps_its_point_to_point_fit(surface):
+    from kneefm.runs.deep_fmap import matcher_config, matcher_from_config
+
+    shape, _, _ = surface
+    net = DeepFMapNet(input_width(("xyz",)), width=8, out_dim=8, n_blocks=1)
+    config = matcher_config(net, ("xyz",), TemplateFrame.of(shape), 10, "fmap", 0, 1e-3, {}, None, None,
+                            {"k": 10, "deform_basis": 10})
+    assert matcher_from_config(net, config).deform["data_term"] == "point"     # what it was fitted with
+    config["fm_params"]["deform_data_term"] = "plane"
+    assert matcher_from_config(net, config).deform["data_term"] == "plane"
+    config["fm_params"] = {"k": 10}                                           # no fit: the default stays
+    assert matcher_from_config(net, config).deform["data_term"] == "plane"
