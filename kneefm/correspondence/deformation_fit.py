@@ -122,19 +122,20 @@ def _row_normals(faces: np.ndarray, rows: np.ndarray, n_verts: int):
     touch a row; an incidence matrix (s, f') sums their cross products, so an iteration costs
     those faces' cross products and no scatter over the whole mesh.
 
-    Shapes: faces (f, 3), rows (s,); normals: y (n_verts, 3) -> (s, 3)."""
+    Shapes: faces (f, 3), rows (s,) (repeats allowed); normals: y (n_verts, 3) -> (s, 3)."""
+    unique, back = np.unique(rows, return_inverse=True)
     row_of = np.full(n_verts, -1, dtype=np.int64)
-    row_of[rows] = np.arange(len(rows))
+    row_of[unique] = np.arange(len(unique))
     touching = faces[np.any(row_of[faces] >= 0, axis=1)]                      # (f', 3)
     corner_rows = row_of[touching]                                            # (f', 3), -1: not a row
     hit = corner_rows >= 0
     incidence = sp.csr_matrix((np.ones(int(hit.sum())), (corner_rows[hit], np.nonzero(hit)[0])),
-                              shape=(len(rows), len(touching)))
+                              shape=(len(unique), len(touching)))
 
     def normals(y: np.ndarray) -> np.ndarray:
         a, b, c = y[touching[:, 0]], y[touching[:, 1]], y[touching[:, 2]]
         summed = incidence @ np.cross(b - a, c - a)
-        return summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-300)[:, None]
+        return (summed / np.maximum(np.linalg.norm(summed, axis=1), 1e-300)[:, None])[back]
 
     return normals
 

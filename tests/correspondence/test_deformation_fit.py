@@ -6,10 +6,11 @@ increases, and bad parameters get clear errors."""
 import numpy as np
 import pytest
 
-from kneefm.correspondence.deformation_fit import fit_smooth_deformation
+from kneefm.correspondence.deformation_fit import _row_normals, fit_smooth_deformation
 from kneefm.correspondence.matchers import get_matcher
 from kneefm.correspondence.refine import sample_cell_areas, sample_vertices
 from kneefm.errors import KneeFMError
+from kneefm.geometry.mesh_ops import vertex_normals
 from tests.helpers.meshes import make, rotation
 
 
@@ -38,6 +39,16 @@ def test_a_deformation_in_the_basis_started_from_the_truth_is_a_fixed_point(bump
                                  normal_weight_mm=normal_weight, max_iter=20, data_term=data_term)
     np.testing.assert_allclose(fit.surface.positions(moved.verts, moved.faces), moved.verts, atol=1e-6)
     assert fit.iterations == 1 and fit.rms_moves[0] < 1e-9
+
+
+def test_row_normals_are_the_meshs_vertex_normals_at_those_rows(bumpy):
+    shape, _, _ = bumpy
+    rng = np.random.default_rng(4)
+    rows = rng.choice(shape.n_verts, 300, replace=False)
+    rows = np.r_[rows, rows[:5]]                                  # repeated rows too
+    y = shape.verts + rng.normal(scale=0.5, size=shape.verts.shape)
+    np.testing.assert_allclose(_row_normals(shape.faces, rows, shape.n_verts)(y), vertex_normals(y, shape.faces)[rows],
+                               atol=1e-12)
 
 
 def _flat_grid(n: int = 21, half_mm: float = 20.0):
