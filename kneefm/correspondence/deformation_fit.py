@@ -147,7 +147,8 @@ def fit_smooth_deformation(template: Shape, subject: Shape, start: np.ndarray, t
     """Band-limited non-rigid ICP of the template onto the subject from a map (module docstring).
 
     Args:
-        start: (n_T, 3) the map's registered points on the subject (the first targets).
+        start: (n_T, 3) the map's registered points on the subject (the prior ``p``), or (s, 3):
+            those of the ``samples`` only (all the iterations use).
         transform: (4, 4) rigid template -> subject pre-alignment (``x = R v + t``).
         n_basis: ``m``, eigenfunctions of the template spanning the displacement (<= template.k).
         normal_weight_mm: ``w_n`` of the joint nearest-vertex search (0: positions only).
@@ -166,8 +167,10 @@ def fit_smooth_deformation(template: Shape, subject: Shape, start: np.ndarray, t
         raise KneeFMError(f"the deformation basis needs {m} eigenfunctions, the template has {template.k}",
                           subject=template.subject_id or None, structure=template.structure or None)
     start = np.asarray(start, dtype=np.float64)
-    if start.shape != (template.n_verts, 3) or not np.all(np.isfinite(start)):
-        raise KneeFMError(f"the deformation fit needs finite start points ({template.n_verts}, 3), got {start.shape}",
+    at_samples = samples is not None and start.shape == (len(samples), 3)
+    if not (start.shape == (template.n_verts, 3) or at_samples) or not np.all(np.isfinite(start)):
+        expected = f"({template.n_verts}, 3)" + ("" if samples is None else f" or ({len(samples)}, 3)")
+        raise KneeFMError(f"the deformation fit needs finite start points {expected}, got {start.shape}",
                           subject=subject.subject_id or None, structure=subject.structure or None)
     R, t = np.asarray(transform, dtype=np.float64)[:3, :3], np.asarray(transform, dtype=np.float64)[:3, 3]
     x = template.verts @ R.T + t                                              # (n_T, 3)
@@ -190,7 +193,7 @@ def fit_smooth_deformation(template: Shape, subject: Shape, start: np.ndarray, t
         return y[rows], (np.c_[y[rows], w_n * row_normals(y)] if w_n > 0 else y[rows])
 
     mu = float(map_weight)
-    anchor = start[rows]                                                      # p on the rows
+    anchor = start if at_samples else start[rows]                            # p on the rows (s, 3)
 
     def fit_point(target):
         """argmin_D Σ w ||x + Phi D − target||² (m × m normal equations)."""

@@ -276,11 +276,15 @@ class FunctionalMapMatcher(Matcher):
                                           self.embed_normal_weight, k=self.k)
         return (None, None) if emb_T.shape[1] == 0 else (emb_T, emb_S)
 
-    def refine_map(self, C0: np.ndarray, template: Shape, subject: Shape, emb_T=None, emb_S=None):
-        """The configured refinement of ``C0`` (k_S, k_T) -> ``(C, t2s)``."""
+    def refine_map(self, C0: np.ndarray, template: Shape, subject: Shape, emb_T=None, emb_S=None,
+                   final_src: np.ndarray | None = None):
+        """The configured refinement of ``C0`` (k_S, k_T) -> ``(C, t2s)``; ``t2s`` of every template
+        vertex, or of ``final_src`` only."""
         extra = dict(self.zoomout) if self.refine == "zoomout" else {}
         if self.refine != "none":
             extra["n_samples"] = self.refine_samples
+        if final_src is not None:
+            extra["final_src"] = final_src
         return refine(C0, template, subject, self.refine, self.refine_iters, emb_T, emb_S, **extra)
 
     def on_surface(self, C: np.ndarray, template: Shape, subject: Shape, emb_T, emb_S,
@@ -296,8 +300,15 @@ class FunctionalMapMatcher(Matcher):
         return relax_collapsed_faces(precise_pointmap(src, dst, subject.faces, t2s), template, subject.verts,
                                      subject.faces)
 
+    def fit_rows(self, template: Shape) -> np.ndarray | None:
+        """The template vertices whose matches the smooth-deformation fit uses: its farthest-point
+        sample of ``deform_samples`` vertices (None: the fit is off, or uses every vertex). A
+        refinement need not match the other vertices (``refine_map(final_src=...)``)."""
+        return None if self.deform_basis is None else sample_vertices(template, self.deform_samples)
+
     def place_on_subject(self, C: np.ndarray, template: Shape, subject: Shape, emb_T, emb_S, t2s: np.ndarray,
-                         transform: np.ndarray, timings: dict) -> tuple[SurfacePoints | None, np.ndarray, int | None]:
+                         transform: np.ndarray, timings: dict, rows: np.ndarray | None = None
+                         ) -> tuple[SurfacePoints | None, np.ndarray, int | None]:
         """Where every template vertex lands on the subject: ``(surface, t2s, deform_iterations)``.
 
         Without ``deform_basis``: the precise map of :meth:`on_surface` (``t2s`` unchanged,
@@ -305,14 +316,15 @@ class FunctionalMapMatcher(Matcher):
         (:func:`~kneefm.correspondence.deformation_fit.fit_smooth_deformation`) started from the
         matched vertices ``subject.verts[t2s]``, and ``t2s`` becomes each point's nearest corner. The
         fit starts from the vertices, not the precise map: on both phantoms the two starts ended
-        within 0.003 mm of each other, and the precise map costs ~0.05 s per pair. Adds the
-        ``"surface"`` or ``"deform"`` time to ``timings``."""
+        within 0.003 mm of each other, and the precise map costs ~0.05 s per pair. ``t2s`` is the
+        map of every template vertex, or of ``rows`` = :meth:`fit_rows` only (the fit uses no
+        other). Adds the ``"surface"`` or ``"deform"`` time to ``timings``."""
         t0 = time.perf_counter()
         if self.deform_basis is None:
             surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)
             timings["surface"] = time.perf_counter() - t0
             return surface, t2s, None
-        samples = sample_vertices(template, self.deform_samples)
+        samples = self.fit_rows(template) if rows is None else rows
         fit = fit_smooth_deformation(template, subject, subject.verts[t2s], transform, self.deform_basis,
                                      samples=samples, sample_weights=sample_cell_areas(template, samples),
                                      **self.deform)
@@ -354,11 +366,13 @@ class FunctionalMapMatcher(Matcher):
             candidates.append(("intrinsic", A, B))
         best = None
         t_fit = t_ref = 0.0
+        # the fit's rows suffice unless "select" measures the distortion of the whole map
+        rows = self.fit_rows(template) if self.prior != "select" else None
         for label, A_c, B_c in candidates:
             t1 = time.perf_counter()
             C0 = self.solve_fmap(A_c, B_c, template, subject)
             t2 = time.perf_counter()
-            C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S)
+            C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S, final_src=rows)
             t3 = time.perf_counter()
             t_fit, t_ref = t_fit + t2 - t1, t_ref + t3 - t2
             dist = extrinsic_distortion(t2s, template, subject) if self.prior == "select" else np.nan
@@ -367,7 +381,7 @@ class FunctionalMapMatcher(Matcher):
         timings["fmap"], timings["refine"] = t_fit, t_ref
         dist, label, C, t2s, C0 = best
         surface, t2s, deform_iters = self.place_on_subject(C, template, subject, emb_T, emb_S, t2s, transform,
-                                                           timings)
+                                                           timings, rows)
         return MatchResult(t2s=t2s, C=C, timings=timings, surface=surface,
                            extras={"C_initial": C0, "transform": transform, "candidate": label,
                                    "extrinsic_distortion": dist, "deform_iterations": deform_iters})

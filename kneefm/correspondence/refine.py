@@ -149,16 +149,18 @@ def iterate_to_cycle(step, C0, t2s0: np.ndarray, n_iter: int):
 
 def icp_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, n_iter: int = 10,
                extra_src: np.ndarray | None = None, extra_dst: np.ndarray | None = None,
-               n_samples: int | None = 1000) -> tuple[np.ndarray, np.ndarray]:
+               n_samples: int | None = 1000, final_src: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Ovsjanikov 2012 ICP refinement of ``C_{src->dst}``; returns ``(C, t2s)``.
 
     The iterations use a farthest-point sample (:func:`sample_vertices`) of ``n_samples`` source
     (queries) and ``2 n_samples`` destination (candidates) vertices: ``C`` has only ``k_dst · k_src`` entries, and the integral
     defining it is estimated well from ~1000 points (area-weighted quadrature), at a fraction of the
-    nearest-neighbour cost. The final point map uses all vertices. ``n_samples=None``: all vertices.
+    nearest-neighbour cost. The final point map uses all vertices (``final_src``: of these source
+    vertices only, against all destination vertices). ``n_samples=None``: all vertices.
 
     Shapes:
-        C: (k_dst, k_src) -> C: (k_dst, k_src) with orthonormal columns, t2s: (n_src,) int64.
+        C: (k_dst, k_src) -> C: (k_dst, k_src) with orthonormal columns, t2s: (n_src,) int64
+        (``(len(final_src),)`` with ``final_src``).
     """
     C = np.asarray(C, dtype=np.float64)
     k_dst, k_src = C.shape
@@ -174,15 +176,26 @@ def icp_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, n_iter: int = 
         return C, steps.pointmap(C)
 
     C, t2s = iterate_to_cycle(step, C, t2s, n_iter)
-    if sub_src is not None or sub_dst is not None:
-        t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
-    return C, t2s
+    return C, final_pointmap(C, t2s, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst, final_src)
+
+
+def final_pointmap(C: np.ndarray, t2s: np.ndarray, shape_src: Shape, shape_dst: Shape, extra_src, extra_dst,
+                   sub_src: np.ndarray | None, sub_dst: np.ndarray | None,
+                   final_src: np.ndarray | None) -> np.ndarray:
+    """The point map a refinement returns from its last ``C``: of every source vertex (or of the
+    ``final_src`` ones) against every destination vertex; the iterations' own ``t2s`` (of the
+    ``sub_src`` rows into the ``sub_dst`` candidates) when those were already all vertices.
+
+    Shapes: t2s (len(sub_src) or n_src,) -> (n_src,) or (len(final_src),) int64."""
+    if sub_src is None and sub_dst is None:
+        return t2s if final_src is None else t2s[np.asarray(final_src, dtype=np.int64)]
+    return pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst, final_src)
 
 
 def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int | None = None,
                    step: int = 1, k_start: int | None = None, n_iter: int = 0,
                    extra_src: np.ndarray | None = None, extra_dst: np.ndarray | None = None,
-                   n_samples: int | None = 1000) -> tuple[np.ndarray, np.ndarray]:
+                   n_samples: int | None = 1000, final_src: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """ZoomOut refinement of ``C_{src->dst}``; returns ``(C, t2s)``.
 
     Sizes grow ``k -> k + step`` (both sides) from ``k_start`` (default: ``C``'s size; a larger
@@ -190,10 +203,10 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
     eigenpairs of the two shapes); then ``n_iter`` further iterations at ``k_max``, which stop as
     soon as the point map repeats (:func:`iterate_to_cycle`: the result of all ``n_iter``, exactly).
     Intermediate iterations are sub-sampled as in :func:`icp_refine`; the last point map uses all
-    vertices.
+    vertices (or the source vertices ``final_src``, against all destination vertices).
 
     Shapes:
-        C: (k_dst, k_src) -> C: (k_max, k_max), t2s: (n_src,) int64.
+        C: (k_dst, k_src) -> C: (k_max, k_max), t2s: (n_src,) int64 (``(len(final_src),)``).
     """
     C = np.asarray(C, dtype=np.float64)
     if step < 1:
@@ -223,9 +236,7 @@ def zoomout_refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, k_max: int
         C, t2s = step_at(k, t2s)
     # the iterations at k_max are a deterministic recursion of t2s, as ICP's: exact early exit
     C, t2s = iterate_to_cycle(lambda t2s: step_at(k_max, t2s), C, t2s, int(n_iter))
-    if sub_src is not None or sub_dst is not None:
-        t2s = pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
-    return C, t2s
+    return C, final_pointmap(C, t2s, shape_src, shape_dst, extra_src, extra_dst, sub_src, sub_dst, final_src)
 
 
 REFINEMENTS = ("icp", "zoomout", "none")
@@ -237,13 +248,14 @@ def refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, method: str = "icp
     """Refine ``C_{src->dst}`` by ``method`` in ``("icp", "zoomout", "none")``; returns ``(C, t2s)``.
 
     ``n_iter`` is the ICP iteration cap, or for ZoomOut the extra iterations at ``k_max``;
-    ``params`` go to the method (``n_samples``; ZoomOut also ``k_max``, ``step``, ``k_start``).
+    ``params`` go to the method (``n_samples``, ``final_src``; ZoomOut also ``k_max``, ``step``,
+    ``k_start``); ``final_src``: the source vertices whose matches are returned (None: all).
 
     Shapes:
-        C: (k_dst, k_src) -> (C', t2s (n_src,) int64 into dst).
+        C: (k_dst, k_src) -> (C', t2s (n_src,) or (len(final_src),) int64 into dst).
     """
     if method == "icp":
-        unknown = set(params) - {"n_samples"}
+        unknown = set(params) - {"n_samples", "final_src"}
         if unknown:
             raise KneeFMError(f"ICP refinement does not take parameters {sorted(unknown)}")
         return icp_refine(C, shape_src, shape_dst, n_iter, extra_src, extra_dst, **params)
@@ -251,5 +263,6 @@ def refine(C: np.ndarray, shape_src: Shape, shape_dst: Shape, method: str = "icp
         return zoomout_refine(C, shape_src, shape_dst, n_iter=n_iter, extra_src=extra_src,
                               extra_dst=extra_dst, **params)
     if method == "none":
-        return np.asarray(C, float), pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst)
+        return np.asarray(C, float), pointmap_from_fmap(C, shape_src, shape_dst, extra_src, extra_dst,
+                                                        params.get("final_src"))
     raise KneeFMError(f"unknown refinement {method!r}; choose one of {REFINEMENTS}")

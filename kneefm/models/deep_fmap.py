@@ -303,7 +303,9 @@ def pair_feature_channels(F_T: torch.Tensor, F_S: torch.Tensor, template: Shape,
     :func:`~kneefm.correspondence.orientation.extrinsic_channels` (weight 1: about the RMS spread
     of the spectral embedding ``Phi[:, :k]``). With ``dims``, these rows are then put on their
     ``dims`` joint principal axes: with ``X = [x_T; x_S]`` the stacked channels, ``mu`` its mean
-    and ``X − mu = W S Vᵀ`` its thin SVD, ``x -> (x − mu) V[:, :dims]``. Subtracting one vector and
+    and ``X − mu = W S Vᵀ`` its thin SVD, ``x -> (x − mu) V[:, :dims]`` (``V`` from the
+    eigenvectors of the c × c scatter ``(X − mu)ᵀ (X − mu) = V S² Vᵀ``: the same axes without the
+    (n_T + n_S) × c factor ``W``, ~8x cheaper here). Subtracting one vector and
     rotating leave every distance between rows (of one shape or across the two) unchanged, so
     ``dims`` >= the rank of ``X − mu`` (or None) gives the distances of the full channels; fewer
     drop only the squared distance along the discarded axes, the smallest-variance directions of
@@ -321,7 +323,9 @@ def pair_feature_channels(F_T: torch.Tensor, F_S: torch.Tensor, template: Shape,
         raise KneeFMError(f"deep_fmap feature_dims must be >= 1 or null, got {dims}")
     stacked = np.concatenate([x_T, x_S])
     mu = stacked.mean(axis=0)
-    axes = np.linalg.svd(stacked - mu, full_matrices=False)[2][:int(dims)].T          # (c, dims)
+    centred = stacked - mu
+    _, vectors = np.linalg.eigh(centred.T @ centred)                          # ascending eigenvalues
+    axes = vectors[:, ::-1][:, :int(dims)]                                    # (c, dims), largest first
     return (x_T - mu) @ axes, (x_S - mu) @ axes
 
 
@@ -397,12 +401,19 @@ class DeepFMapMatcher(FunctionalMapMatcher):
     @torch.no_grad()
     def initial_fmap(self, net: DeepFMapNet, F_T: torch.Tensor, F_S: torch.Tensor, deep_t: DeepShape,
                      deep_s: DeepShape) -> np.ndarray:
-        """``C_{T->S}`` (k, k) in the shapes' mass-orthonormal bases, from features or the network's map."""
+        """``C_{T->S}`` (k, k) in the shapes' mass-orthonormal bases, from features or the network's map.
+
+        From features, the map's integral ``C = Phi_Sᵀ Πᵀ M_T Phi_T`` is estimated on the
+        refinement's farthest-point sample of template vertices with their surface cells (the
+        quadrature of the refinement's own iterations): 1000 feature searches instead of n_T."""
         from kneefm.correspondence.pointmap import fmap_from_pointmap
+        from kneefm.correspondence.refine import sample_cell_areas, sample_vertices
 
         template, subject = deep_t.shape, deep_s.shape
         if self.pointmap == "features":
-            return fmap_from_pointmap(feature_pointmap(F_T, F_S), template, subject, self.k)
+            rows = sample_vertices(template, self.refine_samples)          # None: every vertex
+            t2s = feature_pointmap(F_T if rows is None else F_T[torch.as_tensor(rows)], F_S)
+            return fmap_from_pointmap(t2s, template, subject, self.k, rows, sample_cell_areas(template, rows))
         C_unit = net.fmaps(F_T, F_S, deep_t, deep_s)[0][0].double().numpy()
         return C_unit * np.sqrt(template.area / subject.area)      # unit-area bases -> bases in mm
 
@@ -440,10 +451,11 @@ class DeepFMapMatcher(FunctionalMapMatcher):
                                              self.feature_dims)
             emb_T = f_T if emb_T is None else np.concatenate([emb_T, f_T], axis=1)
             emb_S = f_S if emb_S is None else np.concatenate([emb_S, f_S], axis=1)
-        C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S)
+        rows = self.fit_rows(template)            # the fit uses the matches of these vertices only
+        C, t2s = self.refine_map(C0, template, subject, emb_T, emb_S, final_src=rows)
         t3 = time.perf_counter()
         timings = {"prealign": t1 - t0, "features": t2 - t1, "refine": t3 - t2}
         surface, t2s, deform_iters = self.place_on_subject(C, template, subject, emb_T, emb_S, t2s, transform,
-                                                           timings)
+                                                           timings, rows)
         return MatchResult(t2s=t2s, C=C, timings=timings, surface=surface,
                            extras={"C_initial": C0, "transform": transform, "deform_iterations": deform_iters})

@@ -137,6 +137,18 @@ def test_bad_parameters_get_clear_errors(bumpy, bad):
         fit_smooth_deformation(shape, shape, shape.verts, np.eye(4), **bad)
 
 
+def test_start_points_at_the_samples_only_give_the_same_fit(decimated_pair):
+    template, subject, true_points, _, _ = decimated_pair
+    start = true_points + np.random.default_rng(3).normal(scale=1.0, size=true_points.shape)
+    samples = sample_vertices(template, 500)
+    kw = dict(n_basis=15, samples=samples, sample_weights=sample_cell_areas(template, samples))
+    T = _rigid(rotation([1.0, 2.0, 0.5], 25.0), [10, -5, 3])
+    full, rows = (fit_smooth_deformation(template, subject, p, T, **kw) for p in (start, start[samples]))
+    np.testing.assert_array_equal(rows.coefficients, full.coefficients)
+    with pytest.raises(KneeFMError, match=r"\(500, 3\)"):
+        fit_smooth_deformation(template, subject, start[:400], T, **kw)
+
+
 def test_start_points_of_the_wrong_shape_are_refused(bumpy):
     shape, _, _ = bumpy
     with pytest.raises(KneeFMError, match="start points"):

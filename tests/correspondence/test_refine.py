@@ -43,6 +43,20 @@ def test_refinement_improves_a_perturbed_map(deformed_pair, method, params):
         assert C.shape == (S.k, S.k)
 
 
+@pytest.mark.parametrize("method,params", [("icp", {}), ("icp", {"n_samples": None}), ("zoomout", {"k_start": 15}),
+                                           ("zoomout", {"n_samples": None}), ("none", {})])
+def test_final_src_returns_the_full_maps_matches_of_those_vertices(deformed_pair, method, params):
+    T, S, perm = deformed_pair
+    C_gt = fmap_from_pointmap(perm, T, S, 25)
+    C0 = nearest_orthogonal(C_gt + 0.5 * np.random.default_rng(1).normal(size=C_gt.shape) / 5.0)
+    rows = np.random.default_rng(2).choice(T.n_verts, 300, replace=False)
+    C_all, t2s_all = refine(C0, T, S, method, n_iter=5, **params)
+    C_rows, t2s_rows = refine(C0, T, S, method, n_iter=5, final_src=rows, **params)
+    np.testing.assert_array_equal(C_rows, C_all)
+    assert t2s_rows.shape == (300,)
+    np.testing.assert_array_equal(t2s_rows, t2s_all[rows])
+
+
 def test_zoomout_escapes_where_fixed_size_icp_stalls(deformed_pair):
     T, S, perm = deformed_pair
     k = 25
