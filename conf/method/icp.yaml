@@ -3,3 +3,4 @@
 name: icp
 params:
   align_frame: knee # knee | scanner: the rotation the ICP starts from (README "Correspondences and the scan's pose")
+  deform_basis: null # e.g. 20: fit the rigid registration by a smooth deformation of the template (non-rigid ICP; README "The registration as a smooth deformation"); off: rigid ICP

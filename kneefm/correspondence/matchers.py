@@ -155,22 +155,75 @@ def get_matcher(name: str, **params) -> Matcher:
         raise KneeFMError(f"bad parameters for matcher {name!r}: {exc}") from None
 
 
+class SmoothDeformationStage:
+    """Mixin: the optional last stage of a matcher, its registration fitted to the subject by a
+    smooth deformation of the template (:mod:`~kneefm.correspondence.deformation_fit`).
+
+    Parameters (``method.params``): ``deform_basis`` eigenfunctions spanning the displacement (None:
+    off); ``deform_normal_weight`` (mm), ``deform_iters``, ``deform_tol`` (mm),
+    ``deform_map_weight``, ``deform_samples``, ``deform_data_term``: its normal term, iteration cap,
+    stopping change, the weight of the map's points as a prior, the template vertices its
+    iterations use, and its data term (``"plane"``: point-to-plane, ``"point"``: point-to-point)."""
+
+    def init_deformation(self, deform_basis: int | None = None, deform_normal_weight: float = 1.0,
+                         deform_iters: int = 30, deform_tol: float = 0.02, deform_map_weight: float = 0.03,
+                         deform_samples: int | None = 1000, deform_data_term: str = "plane") -> None:
+        if deform_basis is not None:
+            check_deformation_params(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
+                                     deform_data_term)
+        self.deform_basis = None if deform_basis is None else int(deform_basis)
+        self.deform = {"normal_weight_mm": float(deform_normal_weight), "max_iter": int(deform_iters),
+                       "tol_mm": float(deform_tol), "map_weight": float(deform_map_weight),
+                       "data_term": str(deform_data_term)}
+        self.deform_samples = deform_samples
+
+    def fit_rows(self, template: Shape) -> np.ndarray | None:
+        """The template vertices whose matches the smooth-deformation fit uses: its farthest-point
+        sample of ``deform_samples`` vertices (None: the fit is off, or uses every vertex). A
+        refinement need not match the other vertices (``refine_map(final_src=...)``)."""
+        return None if self.deform_basis is None else sample_vertices(template, self.deform_samples)
+
+    def deform_onto(self, template: Shape, subject: Shape, start: np.ndarray, transform: np.ndarray,
+                    timings: dict, rows: np.ndarray | None = None) -> tuple[SurfacePoints, np.ndarray, int]:
+        """The fit from the map's points ``start`` ((n_T, 3), or (len(rows), 3) at ``rows`` =
+        :meth:`fit_rows`) after the rigid ``transform`` (4, 4): ``(surface, t2s, iterations)``, the
+        points on the subject's triangles (collapsed faces relaxed), each one's nearest corner, and
+        the iteration count; adds the ``"deform"`` time to ``timings``."""
+        t0 = time.perf_counter()
+        samples = self.fit_rows(template) if rows is None else rows
+        fit = fit_smooth_deformation(template, subject, start, transform, self.deform_basis, samples=samples,
+                                     sample_weights=sample_cell_areas(template, samples), **self.deform)
+        fitted = relax_collapsed_faces(fit.surface, template, subject.verts, subject.faces)
+        timings["deform"] = time.perf_counter() - t0
+        return fitted, fitted.nearest_corner(subject.faces), fit.iterations
+
+
 @register_matcher("icp", "ICP")
-class ICPMatcher(Matcher):
+class ICPMatcher(SmoothDeformationStage, Matcher):
     """Rigid ICP template -> subject; ``params`` go to :func:`~kneefm.correspondence.icp.rigid_icp`.
 
     ``surface_points``: each template vertex lands on the closest point of the subject's surface
-    (:attr:`MatchResult.surface`); ``t2s`` stays the nearest vertex."""
+    (:attr:`MatchResult.surface`); ``t2s`` stays the nearest vertex. With ``deform_basis``
+    (:class:`SmoothDeformationStage`, off by default) the rigid registration is then fitted by a
+    smooth deformation started from the nearest vertices: non-rigid ICP."""
 
-    def __init__(self, surface_points: bool = True, **icp_params):
+    def __init__(self, surface_points: bool = True, deform_basis: int | None = None,
+                 deform_normal_weight: float = 1.0, deform_iters: int = 30, deform_tol: float = 0.02,
+                 deform_map_weight: float = 0.03, deform_samples: int | None = 1000,
+                 deform_data_term: str = "plane", **icp_params):
         self.surface_points, self.icp_params = bool(surface_points), icp_params
+        self.init_deformation(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
+                              deform_samples, deform_data_term)
 
     def _match(self, template, subject, template_desc, subject_desc) -> MatchResult:
         t0 = time.perf_counter()
         t2s, res = icp_pointmap(template, subject, **self.icp_params)
         timings = {"icp": time.perf_counter() - t0}
-        surface = None
-        if self.surface_points:            # the closest point of the subject's surface, not its nearest vertex
+        surface, iterations = None, None
+        if self.deform_basis is not None:
+            surface, t2s, iterations = self.deform_onto(template, subject, subject.verts[t2s], res.transform,
+                                                        timings)
+        elif self.surface_points:          # the closest point of the subject's surface, not its nearest vertex
             t1 = time.perf_counter()
             moved = template.verts @ res.transform[:3, :3].T + res.transform[:3, 3]
             surface = relax_collapsed_faces(closest_points_on_surface(subject.verts, subject.faces, moved),
@@ -178,10 +231,10 @@ class ICPMatcher(Matcher):
             timings["surface"] = time.perf_counter() - t1
         return MatchResult(t2s=t2s, C=None, timings=timings, surface=surface,
                            extras={"transform": res.transform, "icp_score": res.score,
-                                   "icp_candidate": res.candidate})
+                                   "icp_candidate": res.candidate, "deform_iterations": iterations})
 
 
-class FunctionalMapMatcher(Matcher):
+class FunctionalMapMatcher(SmoothDeformationStage, Matcher):
     """Shared pipeline of the descriptor-based functional-map matchers.
 
     Parameters:
@@ -200,14 +253,10 @@ class FunctionalMapMatcher(Matcher):
         (relative to the spectral embedding).
         surface_points: place each template vertex on the subject's triangles by the precise map
         (:func:`~kneefm.correspondence.surface_points.precise_pointmap`, :meth:`on_surface`).
-        deform_basis: fit the registration to the subject by a smooth deformation of the template
-        in its first ``deform_basis`` eigenfunctions, started from the map (None: off;
-        :mod:`~kneefm.correspondence.deformation_fit`, :meth:`place_on_subject`; its points are
-        on the subject's triangles whatever ``surface_points`` says);
-        deform_normal_weight (mm), deform_iters, deform_tol (mm), deform_map_weight,
-        deform_samples, deform_data_term: its normal term, iteration cap, stopping move, the weight
-        of the map's points as a prior, the template vertices its iterations use, and its data
-        term (``"plane"``: point-to-plane, ``"point"``: point-to-point).
+        deform_basis, deform_*: fit the registration to the subject by a smooth deformation of the
+        template, started from the map (:class:`SmoothDeformationStage`; None: off;
+        :meth:`place_on_subject`; its points are on the subject's triangles whatever
+        ``surface_points`` says).
     """
 
     needs_descriptors = True
@@ -236,14 +285,8 @@ class FunctionalMapMatcher(Matcher):
         if align_frame not in FRAMES:
             raise KneeFMError(f"align_frame must be one of {FRAMES}, got {align_frame!r}")
         self.align_frame = align_frame
-        if deform_basis is not None:
-            check_deformation_params(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
-                                     deform_data_term)
-        self.deform_basis = None if deform_basis is None else int(deform_basis)
-        self.deform = {"normal_weight_mm": float(deform_normal_weight), "max_iter": int(deform_iters),
-                       "tol_mm": float(deform_tol), "map_weight": float(deform_map_weight),
-                       "data_term": str(deform_data_term)}
-        self.deform_samples = deform_samples
+        self.init_deformation(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
+                              deform_samples, deform_data_term)
 
     @abstractmethod
     def solve_fmap(self, A: np.ndarray, B: np.ndarray, template: Shape, subject: Shape) -> np.ndarray:
@@ -300,12 +343,6 @@ class FunctionalMapMatcher(Matcher):
         return relax_collapsed_faces(precise_pointmap(src, dst, subject.faces, t2s), template, subject.verts,
                                      subject.faces)
 
-    def fit_rows(self, template: Shape) -> np.ndarray | None:
-        """The template vertices whose matches the smooth-deformation fit uses: its farthest-point
-        sample of ``deform_samples`` vertices (None: the fit is off, or uses every vertex). A
-        refinement need not match the other vertices (``refine_map(final_src=...)``)."""
-        return None if self.deform_basis is None else sample_vertices(template, self.deform_samples)
-
     def place_on_subject(self, C: np.ndarray, template: Shape, subject: Shape, emb_T, emb_S, t2s: np.ndarray,
                          transform: np.ndarray, timings: dict, rows: np.ndarray | None = None
                          ) -> tuple[SurfacePoints | None, np.ndarray, int | None]:
@@ -319,18 +356,12 @@ class FunctionalMapMatcher(Matcher):
         within 0.003 mm of each other, and the precise map costs ~0.05 s per pair. ``t2s`` is the
         map of every template vertex, or of ``rows`` = :meth:`fit_rows` only (the fit uses no
         other). Adds the ``"surface"`` or ``"deform"`` time to ``timings``."""
+        if self.deform_basis is not None:
+            return self.deform_onto(template, subject, subject.verts[t2s], transform, timings, rows)
         t0 = time.perf_counter()
-        if self.deform_basis is None:
-            surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)
-            timings["surface"] = time.perf_counter() - t0
-            return surface, t2s, None
-        samples = self.fit_rows(template) if rows is None else rows
-        fit = fit_smooth_deformation(template, subject, subject.verts[t2s], transform, self.deform_basis,
-                                     samples=samples, sample_weights=sample_cell_areas(template, samples),
-                                     **self.deform)
-        fitted = relax_collapsed_faces(fit.surface, template, subject.verts, subject.faces)
-        timings["deform"] = time.perf_counter() - t0
-        return fitted, fitted.nearest_corner(subject.faces), fit.iterations
+        surface = self.on_surface(C, template, subject, emb_T, emb_S, t2s)
+        timings["surface"] = time.perf_counter() - t0
+        return surface, t2s, None
 
     def match_prealigned(self, template: Shape, subject: Shape, F_T: np.ndarray, F_S: np.ndarray,
                          transform: np.ndarray, timings: dict[str, float] | None = None) -> MatchResult:

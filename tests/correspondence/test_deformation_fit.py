@@ -170,3 +170,18 @@ def test_matchers_apply_the_fit_and_say_so(decimated_pair):
     np.testing.assert_array_equal(r1.t2s, corner)
     with pytest.raises(KneeFMError, match="deformation"):
         get_matcher("fm_procrustes", deform_basis=0)
+
+
+def test_icp_with_the_fit_is_non_rigid_icp(decimated_pair):
+    template, subject, true_points, _, _ = decimated_pair      # the subject is deformed non-rigidly
+    rigid, non_rigid = get_matcher("icp"), get_matcher("icp", deform_basis=20)
+    r0, r1 = rigid.match(template, subject), non_rigid.match(template, subject)
+    assert r0.extras["deform_iterations"] is None and r1.extras["deform_iterations"] >= 1
+    np.testing.assert_array_equal(r1.extras["transform"], r0.extras["transform"])   # from the same rigid ICP
+    e0 = np.linalg.norm(r0.registered_points(subject) - true_points, axis=1).mean()
+    e1 = np.linalg.norm(r1.registered_points(subject) - true_points, axis=1).mean()
+    assert e1 < 0.7 * e0
+    corner = subject.faces[r1.surface.triangles, np.argmax(r1.surface.barycentric, axis=1)]
+    np.testing.assert_array_equal(r1.t2s, corner)
+    with pytest.raises(KneeFMError, match="data term"):
+        get_matcher("icp", deform_basis=20, deform_data_term="edge")

@@ -136,7 +136,8 @@ BUILDERS = {
     "deep_fmap": _deep_fmap,
 }
 #: every method, and the optional stages that change where the points land
-VARIANTS = {**BUILDERS, "deep_fmap, deformation fit": _deep_fmap_fitted}
+VARIANTS = {**BUILDERS, "deep_fmap, deformation fit": _deep_fmap_fitted,
+            "icp, deformation fit": lambda template: get_matcher("icp", deform_basis=15)}
 
 
 def registered_points(matcher, template: Shape, subject: Shape) -> np.ndarray:
