@@ -150,6 +150,9 @@ def bench_correspondence(ctx: Context, repeat: int) -> None:
         matcher = get_matcher("fm_procrustes", k=35, orientation_prior="none")
         record("correspondence", f"fm_procrustes, intrinsic only (no orientation prior), {structure}",
                timed(lambda: matcher.match(t, s, dt, ds), repeat))
+        matcher = get_matcher("icp", deform_basis=20)
+        record("correspondence", f"icp + smooth-deformation fit (non-rigid ICP, deform_basis=20), {structure}",
+               timed(lambda: matcher.match(t, s), repeat))
 
 
 def bench_fmnet(ctx: Context, repeat: int) -> None:
