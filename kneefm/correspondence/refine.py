@@ -51,7 +51,19 @@ def sample_vertices(shape: Shape, n_samples: int | None) -> np.ndarray | None:
         return None
     if n_samples < 1:
         raise KneeFMError(f"n_samples must be >= 1, got {n_samples}")
-    return np.sort(farthest_point_indices(shape.verts, int(n_samples)))
+    verts = np.ascontiguousarray(shape.verts, dtype=np.float64)
+    key = (hashlib.blake2b(verts.tobytes(), digest_size=16).digest(), verts.shape, int(n_samples))
+    if key not in _SAMPLE_CACHE:       # a pair's stages (refinement, initial map, fit) share the template's
+        _SAMPLE_CACHE[key] = np.sort(farthest_point_indices(verts, int(n_samples)))
+        while len(_SAMPLE_CACHE) > 32:
+            _SAMPLE_CACHE.popitem(last=False)
+    else:
+        _SAMPLE_CACHE.move_to_end(key)
+    return _SAMPLE_CACHE[key].copy()
+
+
+#: memo of :func:`sample_vertices`, keyed on the vertex positions' content and the sample size
+_SAMPLE_CACHE: "collections.OrderedDict[tuple, np.ndarray]" = collections.OrderedDict()
 
 
 def sample_cell_areas(shape: Shape, samples: np.ndarray | None) -> np.ndarray | None:

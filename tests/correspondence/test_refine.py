@@ -215,3 +215,17 @@ def test_sample_cell_areas_memo_equals_direct(bumpy):
     other = sample_cell_areas(T, sample_vertices(T, 150))      # another sample: another entry
     assert len(other) == 150 and np.isclose(other.sum(), T.area)
     assert len(_CELL_CACHE) >= 2
+
+
+def test_sample_vertices_memo_equals_direct(bumpy):
+    from kneefm.correspondence.refine import sample_vertices
+    from kneefm.geometry.sampling import farthest_point_indices
+
+    T = bumpy[0]
+    direct = np.sort(farthest_point_indices(T.verts, 300))
+    first = sample_vertices(T, 300)
+    first[:] = 0                                      # a caller's write must not reach the memo
+    assert np.array_equal(sample_vertices(T, 300), direct)
+    moved = make(T.verts + 1.0, T.faces)              # other positions: their own sample
+    assert np.array_equal(sample_vertices(moved, 300), np.sort(farthest_point_indices(moved.verts, 300)))
+    assert len(sample_vertices(T, 250)) == 250
