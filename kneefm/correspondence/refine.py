@@ -52,14 +52,29 @@ def sample_vertices(shape: Shape, n_samples: int | None) -> np.ndarray | None:
     if n_samples < 1:
         raise KneeFMError(f"n_samples must be >= 1, got {n_samples}")
     verts = np.ascontiguousarray(shape.verts, dtype=np.float64)
-    key = (hashlib.blake2b(verts.tobytes(), digest_size=16).digest(), verts.shape, int(n_samples))
-    if key not in _SAMPLE_CACHE:       # a pair's stages (refinement, initial map, fit) share the template's
-        _SAMPLE_CACHE[key] = np.sort(farthest_point_indices(verts, int(n_samples)))
-        while len(_SAMPLE_CACHE) > 32:
-            _SAMPLE_CACHE.popitem(last=False)
+    # a pair's stages (refinement, initial map, fit) share the template's sample
+    return _memoised(_SAMPLE_CACHE, _content_key(verts) + (int(n_samples),),
+                     lambda: np.sort(farthest_point_indices(verts, int(n_samples))))
+
+
+def _content_key(*arrays: np.ndarray) -> tuple:
+    """A memo key of arrays' contents: a 16-byte digest of their bytes and their shapes."""
+    h = hashlib.blake2b(digest_size=16)
+    for part in arrays:
+        h.update(part.tobytes())
+    return (h.digest(), *(part.shape for part in arrays))
+
+
+def _memoised(cache: "collections.OrderedDict[tuple, np.ndarray]", key: tuple, compute, size: int = 32) -> np.ndarray:
+    """A copy of ``cache[key]``, computed by ``compute()`` when absent; the ``size`` most recently
+    used entries are kept (a caller's write to the copy never reaches the memo)."""
+    if key not in cache:
+        cache[key] = compute()
+        while len(cache) > size:
+            cache.popitem(last=False)
     else:
-        _SAMPLE_CACHE.move_to_end(key)
-    return _SAMPLE_CACHE[key].copy()
+        cache.move_to_end(key)
+    return cache[key].copy()
 
 
 #: memo of :func:`sample_vertices`, keyed on the vertex positions' content and the sample size
@@ -76,20 +91,14 @@ def sample_cell_areas(shape: Shape, samples: np.ndarray | None) -> np.ndarray | 
     verts = np.ascontiguousarray(shape.verts, dtype=np.float64)
     mass = np.ascontiguousarray(shape.vertex_areas, dtype=np.float64)
     samples = np.ascontiguousarray(samples, dtype=np.int64)
-    h = hashlib.blake2b(digest_size=16)
-    for part in (verts, mass, samples):
-        h.update(part.tobytes())
-    key = (h.digest(), verts.shape, samples.shape)
-    if key not in _CELL_CACHE:
+
+    def cells():
         from scipy.spatial import cKDTree
 
         nearest = cKDTree(verts[samples]).query(verts)[1]
-        _CELL_CACHE[key] = np.bincount(nearest, weights=mass, minlength=len(samples))
-        while len(_CELL_CACHE) > 32:
-            _CELL_CACHE.popitem(last=False)
-    else:
-        _CELL_CACHE.move_to_end(key)
-    return _CELL_CACHE[key].copy()
+        return np.bincount(nearest, weights=mass, minlength=len(samples))
+
+    return _memoised(_CELL_CACHE, _content_key(verts, mass, samples), cells)
 
 
 #: memo of :func:`sample_cell_areas`, keyed on the content of the geometry and the sample (so it also
