@@ -81,8 +81,7 @@ class DeformationFit:
     energies: np.ndarray
 
 
-def check_deformation_params(n_basis, normal_weight_mm, max_iter, tol_mm, map_weight=0.0,
-                             data_term="point") -> None:
+def check_deformation_params(n_basis, normal_weight_mm, max_iter, tol_mm, map_weight, data_term) -> None:
     """Clear errors for the parameters of :func:`fit_smooth_deformation`."""
     if int(n_basis) < 1:
         raise KneeFMError(f"the deformation basis needs >= 1 eigenfunction, got {n_basis}")

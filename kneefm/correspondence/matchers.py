@@ -204,16 +204,14 @@ class ICPMatcher(SmoothDeformationStage, Matcher):
 
     ``surface_points``: each template vertex lands on the closest point of the subject's surface
     (:attr:`MatchResult.surface`); ``t2s`` stays the nearest vertex. With ``deform_basis``
-    (:class:`SmoothDeformationStage`, off by default) the rigid registration is then fitted by a
-    smooth deformation started from the nearest vertices: non-rigid ICP."""
+    (:class:`SmoothDeformationStage`, off by default; the ``deform_*`` parameters go there, the
+    others to the ICP) the rigid registration is then fitted by a smooth deformation started from
+    the nearest vertices: non-rigid ICP."""
 
-    def __init__(self, surface_points: bool = True, deform_basis: int | None = None,
-                 deform_normal_weight: float = 1.0, deform_iters: int = 30, deform_tol: float = 0.02,
-                 deform_map_weight: float = 0.03, deform_samples: int | None = 1000,
-                 deform_data_term: str = "plane", **icp_params):
-        self.surface_points, self.icp_params = bool(surface_points), icp_params
-        self.init_deformation(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
-                              deform_samples, deform_data_term)
+    def __init__(self, surface_points: bool = True, **params):
+        deform = {key: params.pop(key) for key in list(params) if key.startswith("deform_")}
+        self.surface_points, self.icp_params = bool(surface_points), params
+        self.init_deformation(**deform)
 
     def _match(self, template, subject, template_desc, subject_desc) -> MatchResult:
         t0 = time.perf_counter()
@@ -253,8 +251,9 @@ class FunctionalMapMatcher(SmoothDeformationStage, Matcher):
         (relative to the spectral embedding).
         surface_points: place each template vertex on the subject's triangles by the precise map
         (:func:`~kneefm.correspondence.surface_points.precise_pointmap`, :meth:`on_surface`).
-        deform_basis, deform_*: fit the registration to the subject by a smooth deformation of the
-        template, started from the map (:class:`SmoothDeformationStage`; None: off;
+        deform_params: ``deform_basis``, ``deform_*`` of :meth:`SmoothDeformationStage.init_deformation`:
+        fit the registration to the subject by a smooth deformation of the template, started from
+        the map (:class:`SmoothDeformationStage`; None: off;
         :meth:`place_on_subject`; its points are on the subject's triangles whatever
         ``surface_points`` says).
     """
@@ -267,9 +266,7 @@ class FunctionalMapMatcher(SmoothDeformationStage, Matcher):
                  icp_candidates: str = "all", coord_weight: float = 1.0, normal_weight: float = 0.5,
                  embed_coord_weight: float = 0.5, embed_normal_weight: float = 0.3,
                  refine_samples: int | None = 1000, standardise: bool = True, surface_points: bool = True,
-                 align_frame: str = "knee", deform_basis: int | None = None, deform_normal_weight: float = 1.0,
-                 deform_iters: int = 30, deform_tol: float = 0.02, deform_map_weight: float = 0.03,
-                 deform_samples: int | None = 1000, deform_data_term: str = "plane"):
+                 align_frame: str = "knee", **deform_params):
         if refine not in REFINEMENTS:
             raise KneeFMError(f"unknown refinement {refine!r}; choose one of {REFINEMENTS}")
         prior = {True: "channels", False: "none"}.get(orientation_prior, orientation_prior)
@@ -285,8 +282,7 @@ class FunctionalMapMatcher(SmoothDeformationStage, Matcher):
         if align_frame not in FRAMES:
             raise KneeFMError(f"align_frame must be one of {FRAMES}, got {align_frame!r}")
         self.align_frame = align_frame
-        self.init_deformation(deform_basis, deform_normal_weight, deform_iters, deform_tol, deform_map_weight,
-                              deform_samples, deform_data_term)
+        self.init_deformation(**deform_params)
 
     @abstractmethod
     def solve_fmap(self, A: np.ndarray, B: np.ndarray, template: Shape, subject: Shape) -> np.ndarray:
