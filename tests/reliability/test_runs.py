@@ -363,7 +363,7 @@ def test_every_rule_names_a_setting_a_run_has():
     """A rule whose key was renamed in the yaml would check nothing: every key of the tables is in
     some composed config, or is a parameter of the code that reads it (optional settings)."""
     from kneefm.correspondence.icp import rigid_icp
-    from kneefm.correspondence.matchers import FunctionalMapMatcher, OptimizationMatcher
+    from kneefm.correspondence.matchers import FunctionalMapMatcher, OptimizationMatcher, SmoothDeformationStage
     from kneefm.ssm.rpca import robust_low_rank
 
     configs = [_compose(o) for o in ([f"method={m}"] for m in METHODS)]
@@ -371,6 +371,7 @@ def test_every_rule_names_a_setting_a_run_has():
     configs += [_compose([f"data={layout}", "data.root=/d"]) for layout in ("folder", "meshes")]
     optional = {"method.params": {*inspect.signature(FunctionalMapMatcher).parameters,
                                   *inspect.signature(OptimizationMatcher).parameters,
+                                  *inspect.signature(SmoothDeformationStage.init_deformation).parameters,
                                   *inspect.signature(rigid_icp).parameters},
                 "ssm.rpca": set(inspect.signature(robust_low_rank).parameters),
                 "data": {"unknown_labels"}}        # a key the data layer adds
